@@ -512,7 +512,10 @@ class PoseEstimator:
         return _Fix(t_s, z, R)
 
     def _history_start(self) -> float:
-        return self._base.t
+        """Earliest time a fix can be inserted at (s): the base snapshot's, or the first event's before any trim."""
+        if self._base.t > -math.inf or not self._times:
+            return self._base.t
+        return self._times[0]
 
     def _latest(self) -> _Snap:
         if self._events:
