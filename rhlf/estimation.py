@@ -339,6 +339,7 @@ class PoseEstimator:
         self._base = _Snap(t=-math.inf, main=None)
         self._pending: list[_Fix] = []
         self._last_odo_t = -math.inf
+        self._odo_break = False
         self._last_fix_t = -math.inf
         self._counts: dict[str, int] = {f: 0 for f in EstimatorStats.__dataclass_fields__}
         self._gate2 = self.config.gate(2)
@@ -361,7 +362,9 @@ class PoseEstimator:
                 return
             ev = _Odo(t_s, pose)
             prev = self._last_odo()
-            if prev is not None:
+            if self._odo_break:
+                ev.jump, self._odo_break = True, False
+            elif prev is not None:
                 ev.jump = self._is_jump(prev.pose, pose, t_s - prev.t)
                 if ev.jump:
                     self._counts["odometry_jumps"] += 1
@@ -374,6 +377,12 @@ class PoseEstimator:
                 for f in ready:
                     self._insert_fix(f)
             self._trim()
+
+    def reset_odometry(self) -> None:
+        """Declare the odometry discontinuous: the next sample starts a new reference and moves nothing (call it
+        when the odometry source restarts, e.g. after a reconnect, so the jump is not taken as motion)."""
+        with self._lock:
+            self._odo_break = True
 
     def add_fix(
         self,
@@ -710,17 +719,27 @@ class PoseEstimator:
         track = snap.main
         odo_events = [ev for ev in self._events[-8:] if isinstance(ev, _Odo) and not ev.synthetic]
         if snap.odo is not None and len(odo_events) >= 2 and not odo_events[-1].jump:
+            # extrapolate the last odometry step as a constant twist (an arc) from the last odometry pose
             a, b = odo_events[-2], odo_events[-1]
             span = b.t - a.t
-            # extrapolate the last odometry step (in the body frame) from the last odometry pose
-            scale = horizon / span
-            p0 = b.pose
-            dxo, dyo = (b.pose[0] - a.pose[0]), (b.pose[1] - a.pose[1])
+            dxo, dyo = b.pose[0] - a.pose[0], b.pose[1] - a.pose[1]
             ca, sa = math.cos(a.pose[2]), math.sin(a.pose[2])
             bx, by = ca * dxo + sa * dyo, -sa * dxo + ca * dyo
-            dth = _wrap(b.pose[2] - a.pose[2]) * scale
+            dth = _wrap(b.pose[2] - a.pose[2])
+            # chord (bx, by) of an arc turning dth: arc length and the body speed along it
+            half = 0.5 * dth
+            chord = math.hypot(bx, by)
+            arc = chord if abs(half) < 1e-9 else chord * half / math.sin(half)
+            v = math.copysign(arc / span, bx if abs(bx) > 1e-15 else 1.0)
+            w = dth / span
+            h = horizon
+            if abs(w * h) < 1e-9:
+                ex, ey = v * h, 0.0
+            else:
+                ex, ey = v / w * math.sin(w * h), v / w * (1.0 - math.cos(w * h))
+            p0 = b.pose
             cb, sb = math.cos(p0[2]), math.sin(p0[2])
-            p1 = (p0[0] + (cb * bx - sb * by) * scale, p0[1] + (sb * bx + cb * by) * scale, p0[2] + dth)
+            p1 = (p0[0] + cb * ex - sb * ey, p0[1] + sb * ex + cb * ey, p0[2] + w * h)
             track = self._predict(track, p0, p1, gap)
         else:
             track = self._predict(track, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), gap)
