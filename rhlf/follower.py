@@ -1,0 +1,126 @@
+"""One follower's controller: the per-sample stepping API shared by the simulator and the runtime.
+
+Usage (one instance per follower robot, called once per sampling period, e.g. on every SIP)::
+
+    ctl = FollowerController("R2", schedule, gains="fast", limits=P3DX_LIMITS, bearing="leader", dt=0.1)
+    cmd = ctl.step(t, own_pose, {"R1": RobotState(pose_r1, v_r1, w_r1)})
+    send(cmd.v, cmd.w)          # m/s, rad/s, already inside the velocity and acceleration limits
+
+Inputs: ``t`` (s, the schedule's clock), the follower's own (estimated) pose, and for each of its leaders
+(:attr:`FollowerController.leader_names`) a :class:`~rhlf.desired.RobotState` with the (estimated) pose and
+body velocities v, ω. The desired posture comes from SBOS/SSOS; v_d and ω_d come *analytically* from the
+leaders' velocities through the same map (see :mod:`rhlf.desired`), and their rates of change by
+differencing consecutive samples (used by the `fast` mode's prediction).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from .control import Gains, Limits, P3DX_LIMITS, Saturated, control_law, saturate, tracking_error
+from .desired import DesiredState, RobotState, desired_state
+from .formation import Formation, Schedule
+from .gains import GainContext, GainPolicy, make_gain_policy
+from .geometry import BearingFrame, Pose
+
+#: Bound on the differenced desired accelerations fed to the prediction (m/s², rad/s²).
+MAX_DESIRED_RATE = 2.0
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """Everything a step computed: error (e_x m, e_y m, e_θ rad), gains, desired posture and motion, saturation."""
+
+    t: float
+    error: np.ndarray
+    gains: Gains
+    desired: Pose
+    v_d: float
+    w_d: float
+    v_raw: float
+    w_raw: float
+    saturated: Saturated
+    ssos_status: str
+    predicted_cost: float | None
+    decision_time_s: float
+    relation_changed: bool
+
+
+@dataclass(frozen=True)
+class Command:
+    """Velocity command (v m/s, w rad/s) and the step's details."""
+
+    v: float
+    w: float
+    info: StepInfo
+
+
+class FollowerController:
+    """Tracking controller of one follower with its gain policy and saturation."""
+
+    def __init__(self, name: str, schedule: Schedule | Formation, gains: str | GainPolicy = "fast",
+                 limits: Limits = P3DX_LIMITS, bearing: BearingFrame | str = BearingFrame.LEADER,
+                 dt: float = 0.1) -> None:
+        """
+        :param name: the follower's robot name.
+        :param schedule: formations over time (a single :class:`Formation` holds for ever).
+        :param gains: gain mode name (``constant``, ``paper``, ``fast``) or a policy object.
+        :param limits: the robot's velocity/acceleration limits (commands are saturated to them).
+        :param bearing: SBOS bearing frame, ``leader`` (default) or ``world``.
+        :param dt: sampling period (s), used for acceleration limits and predictions.
+        """
+        self.schedule = schedule if isinstance(schedule, Schedule) else Schedule.single(schedule)
+        if name not in self.schedule.followers:
+            raise ValueError(f"{name!r} is not a follower in the schedule (followers: {self.schedule.followers})")
+        self.name = name
+        self.policy = make_gain_policy(gains, limits) if isinstance(gains, str) else gains
+        self.limits = limits
+        self.bearing = BearingFrame(bearing)
+        self.dt = dt
+        self.reset()
+
+    @property
+    def leader_names(self) -> tuple[str, ...]:
+        """Every robot this follower ever needs the state of, over the whole schedule."""
+        names: list[str] = []
+        for e in self.schedule.entries:
+            for n in e.formation.relations[self.name].leaders:
+                if n not in names:
+                    names.append(n)
+        return tuple(names)
+
+    def reset(self, v: float = 0.0, w: float = 0.0) -> None:
+        """Forget history; (v, w) is the command the robot is executing now (m/s, rad/s)."""
+        self.policy.reset()
+        self._v_prev, self._w_prev = v, w
+        self._last: tuple[float, DesiredState, float] | None = None   # (t, desired, since)
+
+    def desired(self, t: float, leaders: Mapping[str, RobotState]) -> DesiredState:
+        """Desired posture and motion at time t (s) from the leaders' states."""
+        return desired_state(self.schedule.relation_at(self.name, t), leaders, self.bearing)
+
+    def step(self, t: float, own: Pose | RobotState, leaders: Mapping[str, RobotState]) -> Command:
+        """Compute the saturated command for this sample (see the module doc for the inputs)."""
+        pose = own.pose if isinstance(own, RobotState) else own
+        active = self.schedule.relation_at(self.name, t)
+        ds = desired_state(active, leaders, self.bearing)
+        changed = self._last is None or self._last[2] != active.since
+        vd_rate = wd_rate = 0.0
+        if not changed and t > self._last[0]:
+            span = t - self._last[0]
+            lim = MAX_DESIRED_RATE
+            vd_rate = min(max((ds.v_d - self._last[1].v_d) / span, -lim), lim)
+            wd_rate = min(max((ds.w_d - self._last[1].w_d) / span, -lim), lim)
+        e = tracking_error(pose, ds.pose)
+        ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed)
+        decision = self.policy.select(ctx)
+        v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
+        v, w, sat = saturate(v_raw, w_raw, self._v_prev, self._w_prev, self.dt, self.limits)
+        self._v_prev, self._w_prev = v, w
+        self._last = (t, ds, active.since)
+        info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
+                        decision.predicted_cost, decision.decision_time_s, changed)
+        return Command(v, w, info)

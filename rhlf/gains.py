@@ -1,0 +1,244 @@
+"""Gain selection: constant gains, the paper's receding-horizon choice, and the `fast` receding horizon.
+
+Every policy answers :meth:`GainPolicy.select` for one follower at one sample and returns a
+:class:`GainDecision`. Modes (see :func:`make_gain_policy`):
+
+``constant``
+    Fixed gains, by default the paper's k_x = 0.1, k_θ = 0.3 (k_y = 1: eq. 7).
+``paper``
+    Section 2.4 as printed: for candidate (k_x, k_θ) on a grid over the paper's bounds k_x ∈ [0.01, 0.5],
+    k_θ ∈ [0.01, 0.3] (plus the constant gains themselves), predict eq. (8) over T = 1 s, minimise
+    eqs. (13)–(15) with q = 0.01, all candidates at once with numpy. Condition (16) (k ≥ q) holds on the
+    whole box. :class:`ScipyPaperGains` solves the same problem with scipy.optimize, for comparison.
+``fast``
+    Our design: the law ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ) (see :mod:`rhlf.control`), with
+    (k_x, k_y, k_θ) picked each sample from a candidate grid by predicting the *sampled, saturated*
+    closed loop (the robot's real velocity and acceleration limits instead of a gain box) over a 2 s
+    horizon, with the desired motion extrapolated from its measured rate of change (leader-motion
+    prediction), under a cost that weighs e_y and the terminal error most. Stability: between changes of
+    k_y, V = ½(e_x² + e_y²) + e_θ²/(2k_y) has V̇ = −k_x e_x² − (k_θ/k_y) e_θ² ≤ 0 whatever k_x, k_θ do;
+    k_y may change only to a value whose V at the current error is not above V at the last change (see
+    :meth:`FastGains.admissible`), except when the follower's relation changes (a new problem starts). So
+    the values of V at switching instants never increase and V stays bounded by its value at the start.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy import optimize
+
+from .control import Gains, Limits, P3DX_LIMITS, lyapunov
+from .predict import SampledCost, paper_costs, sampled_costs
+
+#: The paper's constant gains (Figs. 9–10).
+PAPER_CONSTANT = Gains(0.1, 0.3)
+#: The paper's gain bounds (k_x, k_θ), 1/s.
+PAPER_KX_BOUNDS = (0.01, 0.5)
+PAPER_KTHETA_BOUNDS = (0.01, 0.3)
+
+
+@dataclass(frozen=True)
+class GainContext:
+    """What a gain policy may use at one sample.
+
+    e: tracking error (m, m, rad); v_d, w_d: desired velocities (m/s, rad/s); vd_rate, wd_rate: their
+    measured rates of change (m/s², rad/s²); v_prev, w_prev: last applied command; dt: sampling period (s);
+    relation_changed: True at the first sample of a new relation (formation switch).
+    """
+
+    e: np.ndarray
+    v_d: float
+    w_d: float
+    v_prev: float = 0.0
+    w_prev: float = 0.0
+    dt: float = 0.1
+    vd_rate: float = 0.0
+    wd_rate: float = 0.0
+    relation_changed: bool = False
+
+
+@dataclass(frozen=True)
+class GainDecision:
+    """Chosen gains, their predicted cost (None for constant gains) and the decision time (s)."""
+
+    gains: Gains
+    predicted_cost: float | None
+    decision_time_s: float
+
+
+class GainPolicy(Protocol):
+    """A gain selector for one follower (may keep state between samples)."""
+
+    name: str
+
+    def select(self, ctx: GainContext) -> GainDecision: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass
+class ConstantGains:
+    """Always the same gains."""
+
+    gains: Gains = PAPER_CONSTANT
+    name: str = "constant"
+
+    def select(self, ctx: GainContext) -> GainDecision:
+        return GainDecision(self.gains, None, 0.0)
+
+    def reset(self) -> None:
+        pass
+
+
+@dataclass
+class PaperGains:
+    """The paper's receding-horizon gain choice, vectorised over a grid of candidates (see module doc)."""
+
+    n_kx: int = 16
+    n_ktheta: int = 16
+    horizon_s: float = 1.0
+    q: tuple[float, float, float] = (0.01, 0.01, 0.01)
+    kx_bounds: tuple[float, float] = PAPER_KX_BOUNDS
+    ktheta_bounds: tuple[float, float] = PAPER_KTHETA_BOUNDS
+    include: tuple[Gains, ...] = (PAPER_CONSTANT,)
+    name: str = "paper"
+    _kx: np.ndarray = field(init=False, repr=False)
+    _kt: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        kx, kt = np.meshgrid(np.linspace(*self.kx_bounds, self.n_kx), np.linspace(*self.ktheta_bounds, self.n_ktheta))
+        self._kx = np.concatenate([kx.ravel(), [g.k_x for g in self.include]])
+        self._kt = np.concatenate([kt.ravel(), [g.k_theta for g in self.include]])
+
+    def costs(self, ctx: GainContext) -> np.ndarray:
+        """Predicted cost of every candidate."""
+        return paper_costs(ctx.e, ctx.v_d, ctx.w_d, self._kx, self._kt, horizon_s=self.horizon_s, dt=ctx.dt, q=self.q)
+
+    def select(self, ctx: GainContext) -> GainDecision:
+        t0 = time.perf_counter()
+        j = self.costs(ctx)
+        i = int(np.argmin(j))
+        return GainDecision(Gains(float(self._kx[i]), float(self._kt[i])), float(j[i]), time.perf_counter() - t0)
+
+    def reset(self) -> None:
+        pass
+
+
+@dataclass
+class ScipyPaperGains:
+    """The paper's gain problem solved by scipy.optimize (L-BFGS-B, multi-start) instead of a grid."""
+
+    horizon_s: float = 1.0
+    q: tuple[float, float, float] = (0.01, 0.01, 0.01)
+    starts: tuple[tuple[float, float], ...] = ((0.1, 0.3), (0.255, 0.155), (0.5, 0.3))
+    name: str = "scipy"
+
+    def cost(self, k: np.ndarray, ctx: GainContext) -> float:
+        """Predicted cost of one gain pair k = (k_x, k_θ)."""
+        return float(paper_costs(ctx.e, ctx.v_d, ctx.w_d, np.array([k[0]]), np.array([k[1]]),
+                                 horizon_s=self.horizon_s, dt=ctx.dt, q=self.q)[0])
+
+    def select(self, ctx: GainContext) -> GainDecision:
+        t0 = time.perf_counter()
+        best = None
+        for x0 in self.starts:
+            res = optimize.minimize(self.cost, np.array(x0), args=(ctx,), method="L-BFGS-B",
+                                    bounds=[PAPER_KX_BOUNDS, PAPER_KTHETA_BOUNDS])
+            if best is None or res.fun < best.fun:
+                best = res
+        return GainDecision(Gains(float(best.x[0]), float(best.x[1])), float(best.fun), time.perf_counter() - t0)
+
+    def reset(self) -> None:
+        pass
+
+
+#: Candidate values of the `fast` mode (k_x 1/s, k_y 1/m², k_θ 1/s).
+FAST_KX = (0.4, 0.8, 1.5)
+FAST_KY = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
+FAST_KTHETA = (0.5, 1.0, 2.0, 3.5)
+
+
+@dataclass
+class FastGains:
+    """Receding-horizon choice of (k_x, k_y, k_θ) for the `fast` law (see the module doc)."""
+
+    limits: Limits = P3DX_LIMITS
+    horizon_s: float = 2.0
+    weights: SampledCost = SampledCost()
+    kx_values: tuple[float, ...] = FAST_KX
+    ky_values: tuple[float, ...] = FAST_KY
+    ktheta_values: tuple[float, ...] = FAST_KTHETA
+    predict_leader: bool = True
+    name: str = "fast"
+    _grid: np.ndarray = field(init=False, repr=False)
+    _ky: float | None = field(default=None, init=False, repr=False)
+    _v_ref: float = field(default=math.inf, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, self.ktheta_values)), float).T
+
+    def reset(self) -> None:
+        self._ky, self._v_ref = None, math.inf
+
+    def desired_sequence(self, ctx: GainContext) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted v_d, ω_d per period over the horizon (m/s, rad/s)."""
+        n = int(round(self.horizon_s / ctx.dt))
+        tau = (np.arange(n) + 0.5) * ctx.dt
+        if not self.predict_leader:
+            return np.full(n, ctx.v_d), np.full(n, ctx.w_d)
+        vmax = self.limits.v_max
+        return np.clip(ctx.v_d + ctx.vd_rate * tau, -vmax, vmax), ctx.w_d + ctx.wd_rate * tau
+
+    def admissible(self, ctx: GainContext) -> np.ndarray:
+        """Mask of candidates allowed by the Lyapunov rule (all, after a relation change).
+
+        Multiple-Lyapunov-function argument: let V_ref be V_{k_y}(e) when k_y was last set. Between changes
+        V̇ ≤ 0, so V ≤ V_ref. A new k_y' is allowed only if V_{k_y'}(e) ≤ V_ref, so the values of V at the
+        switching instants never increase and V stays below its value at the start of the relation.
+        """
+        ky = self._grid[1]
+        if self._ky is None or ctx.relation_changed:
+            return np.ones(ky.shape, bool)
+        v_new = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2) + 0.5 * ctx.e[2] ** 2 / ky
+        return (ky == self._ky) | (v_new <= self._v_ref)
+
+    def costs(self, ctx: GainContext) -> np.ndarray:
+        """Predicted cost of every candidate (inf where not admissible)."""
+        vd, wd = self.desired_sequence(ctx)
+        kx, ky, kt = self._grid
+        j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=ctx.dt, limits=self.limits, v_prev=ctx.v_prev,
+                          w_prev=ctx.w_prev, weights=self.weights)
+        return np.where(self.admissible(ctx), j, np.inf)
+
+    def select(self, ctx: GainContext) -> GainDecision:
+        t0 = time.perf_counter()
+        j = self.costs(ctx)
+        i = int(np.argmin(j))
+        kx, ky, kt = (float(v) for v in self._grid[:, i])
+        if ky != self._ky or ctx.relation_changed:
+            self._ky, self._v_ref = ky, lyapunov(ctx.e, ky)
+        return GainDecision(Gains(kx, kt, ky), float(j[i]), time.perf_counter() - t0)
+
+
+GAIN_MODES = ("constant", "paper", "fast")
+
+
+def make_gain_policy(mode: str, limits: Limits = P3DX_LIMITS, **options) -> GainPolicy:
+    """A fresh gain policy for one follower: ``constant`` | ``paper`` | ``fast`` | ``scipy``.
+
+    ``options`` go to the policy's constructor (e.g. ``gains=Gains(...)`` for constant).
+    """
+    if mode == "constant":
+        return ConstantGains(**options)
+    if mode == "paper":
+        return PaperGains(**options)
+    if mode == "fast":
+        return FastGains(limits=limits, **options)
+    if mode == "scipy":
+        return ScipyPaperGains(**options)
+    raise ValueError(f"unknown gain mode {mode!r}; choose one of {GAIN_MODES + ('scipy',)}")

@@ -1,0 +1,107 @@
+"""Vectorised closed-loop predictors: the cost of many candidate gain sets over one horizon at once.
+
+Both take the current tracking error e = (e_x, e_y, e_θ) (m, m, rad), the desired motion and arrays of
+candidate gains, and return one predicted cost per candidate. All candidates advance together, so the
+cost of a decision is a fixed number of numpy operations whatever the number of candidates.
+
+* :func:`paper_costs` is Section 2.4 as printed: the closed loop of eq. (8) (no saturation) with v_d, ω_d
+  held, integrated by explicit Euler at the sampling period, cost eqs. (13)–(15):
+  J = Σ_k h·q·|e_k|² + ½|e(T)|².
+* :func:`sampled_costs` models what the robot really does: the command of the law is computed at each
+  sample, saturated to the velocity and acceleration limits, held for the period, and both the robot and
+  the desired posture move along exact arcs; v_d and ω_d may follow a predicted sequence (leader-motion
+  prediction). Weighted running and terminal costs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import Limits
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """sin(x)/x elementwise with 1 at 0 (exact: sin(x)/x rounds to 1 for any tiny non-zero x)."""
+    return np.divide(np.sin(x), x, out=np.ones_like(x), where=x != 0.0)
+
+
+def paper_costs(e0, v_d: float, w_d: float, k_x: np.ndarray, k_theta: np.ndarray, *, horizon_s: float = 1.0,
+                dt: float = 0.1, q=(0.01, 0.01, 0.01)) -> np.ndarray:
+    """Predicted cost of eqs. (13)–(15) for candidate gains (arrays of one shape) along eq. (8).
+
+    :param e0: current error (m, m, rad).
+    :param v_d, w_d: desired velocities (m/s, rad/s), held over the horizon.
+    :param horizon_s: T (s); ``dt``: Euler step (s); ``q``: running weights (q_x, q_y, q_θ).
+    """
+    steps = int(round(horizon_s / dt))
+    shape = np.broadcast(k_x, k_theta).shape
+    ex = np.full(shape, float(e0[0]))
+    ey = np.full(shape, float(e0[1]))
+    eth = np.full(shape, float(e0[2]))
+    qx, qy, qt = (qi * dt for qi in q)
+    cost = np.zeros(shape)
+    hkx, hkt, hvd = dt * k_x, dt * k_theta, dt * v_d
+    for _ in range(steps):
+        cost += qx * ex * ex + qy * ey * ey + qt * eth * eth
+        s = np.sin(eth)
+        corr = hvd * ey * _sinc(eth)              # h·v_d·e_y·sin(e_θ)/e_θ
+        hw = dt * w_d + hkt * eth + corr          # h·ω
+        ex, ey, eth = ex - hkx * ex + ey * hw, ey + hvd * s - ex * hw, eth - hkt * eth - corr
+    return cost + 0.5 * (ex * ex + ey * ey + eth * eth)
+
+
+@dataclass(frozen=True)
+class SampledCost:
+    """Weights of :func:`sampled_costs`: running ``q`` (per second) and terminal ``p`` on (e_x², e_y², e_θ²)."""
+
+    q: tuple[float, float, float] = (1.0, 4.0, 0.25)
+    p: tuple[float, float, float] = (1.0, 8.0, 0.5)
+
+
+def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
+                  k_theta: np.ndarray, *, dt: float = 0.1, limits: Limits | None = None, v_prev: float = 0.0,
+                  w_prev: float = 0.0, weights: SampledCost = SampledCost()) -> np.ndarray:
+    """Predicted cost of the sampled, saturated closed loop for candidate gains (arrays of one shape).
+
+    :param e0: current error (m, m, rad).
+    :param vd_seq, wd_seq: desired velocities (m/s, rad/s) for each of the horizon's periods.
+    :param dt: sampling period (s); the horizon is ``len(vd_seq) * dt``.
+    :param limits: saturation applied to the predicted commands (None: none).
+    :param v_prev, w_prev: command applied over the last period (m/s, rad/s), for the acceleration limits.
+    """
+    shape = np.broadcast(k_x, k_y, k_theta).shape
+    ex = np.full(shape, float(e0[0]))
+    ey = np.full(shape, float(e0[1]))
+    eth = np.full(shape, float(e0[2]))
+    vp = np.full(shape, float(v_prev))
+    wp = np.full(shape, float(w_prev))
+    qx, qy, qt = (qi * dt for qi in weights.q)
+    cost = np.zeros(shape)
+    half = 0.5 * dt
+    for vd, wd in zip(np.asarray(vd_seq, float), np.asarray(wd_seq, float)):
+        cost += qx * ex * ex + qy * ey * ey + qt * eth * eth
+        c, s = np.cos(eth), np.sin(eth)
+        v = vd * c + k_x * ex
+        w = wd + k_theta * eth + (k_y * vd) * ey * np.divide(s, eth, out=np.ones(shape), where=eth != 0.0)
+        if limits is not None:
+            dv, dw = limits.a_max * dt, limits.alpha_max * dt
+            v = np.minimum(np.maximum(v, np.maximum(vp - dv, -limits.v_max)), np.minimum(vp + dv, limits.v_max))
+            w = np.minimum(np.maximum(w, np.maximum(wp - dw, -limits.w_max)), np.minimum(wp + dw, limits.w_max))
+            vp, wp = v, w
+        # desired posture's displacement over the period, in its own frame (scalars)
+        hd = wd * half
+        ld = vd * dt * (np.sin(hd) / hd if hd != 0.0 else 1.0)
+        adx, ady = ld * np.cos(hd), ld * np.sin(hd)
+        # robot's arc: chord length v·dt·sinc(φ/2) at angle φ/2, then rotate the error by −φ
+        h = w * half
+        ch, sh = np.cos(h), np.sin(h)
+        chord = (v * dt) * np.divide(sh, h, out=np.ones(shape), where=h != 0.0)
+        px = ex + c * adx - s * ady - chord * ch
+        py = ey + s * adx + c * ady - chord * sh
+        cp = 1.0 - 2.0 * sh * sh
+        sp = 2.0 * sh * ch
+        ex, ey = cp * px + sp * py, cp * py - sp * px
+        eth = eth + (wd * dt - 2.0 * h)
+    px_, py_, pt_ = weights.p
+    return cost + px_ * ex * ex + py_ * ey * ey + pt_ * eth * eth

@@ -1,0 +1,89 @@
+"""Scenarios: initial poses, the group leader's program, the formation schedule and the metric phases.
+
+Loaded from TOML (stdlib ``tomllib``; ``tomli`` on Python 3.10). The built-in scenarios of the notes
+(``switch``, ``backwards``, ``stop``) ship as ``rhlf/scenarios/*.toml`` and are documented examples of
+the format. This module does file I/O; the math modules do not.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from .formation import FormationError, Schedule, ScheduleEntry, formation_from_dict
+from .geometry import BearingFrame, Pose
+from .leader import LeaderProgram
+from .metrics import Phase
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete run: robots (ordered, initial poses), leader program, schedule, phases, dt and duration (s)."""
+
+    name: str
+    robots: Mapping[str, Pose]
+    group_leader: str
+    leader: LeaderProgram
+    schedule: Schedule
+    phases: tuple[Phase, ...]
+    dt: float = 0.1
+    duration: float = 60.0
+    bearing: BearingFrame = BearingFrame.LEADER
+    description: str = ""
+
+    @property
+    def followers(self) -> tuple[str, ...]:
+        return self.schedule.followers
+
+
+def builtin_names() -> tuple[str, ...]:
+    """Names of the scenarios shipped with the package."""
+    files = resources.files("rhlf").joinpath("scenarios").iterdir()
+    return tuple(sorted(f.name[:-5] for f in files if f.name.endswith(".toml")))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file by path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return scenario_from_dict(tomllib.loads(p.read_text(encoding="utf-8")))
+    if str(name_or_path) not in builtin_names():
+        raise FileNotFoundError(f"no scenario {name_or_path!r}: give a .toml path or one of {builtin_names()}")
+    text = resources.files("rhlf").joinpath("scenarios", f"{name_or_path}.toml").read_text(encoding="utf-8")
+    return scenario_from_dict(tomllib.loads(text))
+
+
+def scenario_from_dict(d: Mapping) -> Scenario:
+    """Build a scenario from a parsed TOML document (see ``rhlf/scenarios/switch.toml``)."""
+    try:
+        robots = {}
+        for name, r in d["robots"].items():
+            th = math.radians(float(r["theta_deg"])) if "theta_deg" in r else float(r.get("theta", 0.0))
+            robots[name] = Pose(float(r["x"]), float(r["y"]), th)
+        order = tuple(robots)
+        group_leader = str(d.get("group_leader", order[0]))
+        formations = {fname: formation_from_dict(fname, table, order, group_leader)
+                      for fname, table in d["formations"].items()}
+        entries = []
+        for s in d["schedule"]:
+            if s["formation"] not in formations:
+                raise FormationError(f"schedule names unknown formation {s['formation']!r}; "
+                                     f"known: {sorted(formations)}")
+            entries.append(ScheduleEntry(float(s["t"]), formations[s["formation"]], float(s.get("transition_s", 0.0))))
+        duration = float(d.get("duration", 60.0))
+        phases = tuple(Phase(str(p["name"]), float(p["t0"]), float(p["t1"])) for p in d.get("phases", ())) \
+            or (Phase("run", 0.0, duration),)
+        return Scenario(name=str(d.get("name", "scenario")), robots=robots, group_leader=group_leader,
+                        leader=LeaderProgram.from_dicts(d.get("leader", ())), schedule=Schedule(tuple(entries)),
+                        phases=phases, dt=float(d.get("dt", 0.1)), duration=duration,
+                        bearing=BearingFrame(d.get("bearing", "leader")), description=str(d.get("description", "")))
+    except KeyError as exc:
+        raise FormationError(f"scenario lacks key {exc}") from None

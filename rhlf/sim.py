@@ -1,0 +1,145 @@
+"""In-process simulator of n unicycles under the formation controllers.
+
+Sampled control at the scenario's δ (0.1 s): at each sample every follower's controller sees the true
+poses and, for its leaders, the velocities they applied over the last period (what a robot's SIP
+reports), computes its command, and all robots then move along exact arcs for δ with their commands
+held. The group leader follows its program, saturated to the same limits as the followers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Protocol
+
+import numpy as np
+
+from .control import Limits, P3DX_LIMITS, arc_step, saturate
+from .desired import RobotState
+from .follower import Command, FollowerController
+from .geometry import BearingFrame, Pose
+from .metrics import FollowerMetrics, follower_metrics, metrics_document
+from .scenario import Scenario
+
+
+class Stepper(Protocol):
+    """Anything with the :meth:`FollowerController.step` signature."""
+
+    def step(self, t: float, own: Pose | RobotState, leaders: Mapping[str, RobotState]) -> Command: ...
+
+
+@dataclass
+class FollowerLog:
+    """One follower's samples: t (s), e (N,3: m, m, rad), gains (N,3: k_x, k_θ, k_y), commands, timing."""
+
+    name: str
+    t: list = field(default_factory=list)
+    e: list = field(default_factory=list)
+    gains: list = field(default_factory=list)
+    v: list = field(default_factory=list)
+    w: list = field(default_factory=list)
+    v_d: list = field(default_factory=list)
+    desired: list = field(default_factory=list)
+    decision_time_s: list = field(default_factory=list)
+    saturated: list = field(default_factory=list)
+
+    def add(self, cmd: Command) -> None:
+        i = cmd.info
+        self.t.append(i.t)
+        self.e.append(i.error)
+        self.gains.append((i.gains.k_x, i.gains.k_theta, i.gains.k_y))
+        self.v.append(cmd.v)
+        self.w.append(cmd.w)
+        self.v_d.append(i.v_d)
+        self.desired.append(i.desired.as_array())
+        self.decision_time_s.append(i.decision_time_s)
+        self.saturated.append(i.saturated.any)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The log as numpy arrays."""
+        return {k: np.asarray(getattr(self, k)) for k in
+                ("t", "e", "gains", "v", "w", "v_d", "desired", "decision_time_s", "saturated")}
+
+
+@dataclass
+class SimResult:
+    """Trajectories and follower logs of one run."""
+
+    scenario: Scenario
+    gains: str
+    bearing: BearingFrame
+    t: np.ndarray
+    poses: dict[str, np.ndarray]      # name -> (N, 3) x, y, θ
+    commands: dict[str, np.ndarray]   # name -> (N, 2) v, w applied after each sample
+    logs: dict[str, FollowerLog]
+
+    def metrics(self, with_k_y: bool | None = None) -> dict[str, FollowerMetrics]:
+        """The notes' metrics per follower."""
+        ky = self.gains == "fast" if with_k_y is None else with_k_y
+        out = {}
+        for name, log in self.logs.items():
+            a = log.arrays()
+            out[name] = follower_metrics(a["t"], a["e"], a["gains"], self.scenario.phases, with_k_y=ky)
+        return out
+
+    def decision_times(self) -> list[float]:
+        """Every gain decision time (s) of every follower."""
+        return [d for log in self.logs.values() for d in log.decision_time_s]
+
+    def document(self) -> dict:
+        """The JSON document of ``rhlf simulate --json``."""
+        return metrics_document(self.scenario.name, self.gains, self.bearing.value, self.metrics(),
+                                self.decision_times())
+
+
+ControllerFactory = Callable[[str, Scenario, Limits, BearingFrame], Stepper]
+
+
+def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | str | None = None,
+             duration: float | None = None, limits: Limits = P3DX_LIMITS,
+             controllers: Mapping[str, Stepper] | ControllerFactory | None = None) -> SimResult:
+    """Run a scenario.
+
+    :param gains: gain mode for every follower (``constant``, ``paper``, ``fast``); a label when
+        ``controllers`` is given.
+    :param bearing: SBOS bearing frame (default: the scenario's).
+    :param duration: run length (s); default the scenario's.
+    :param limits: velocity/acceleration limits of every robot.
+    :param controllers: custom steppers per follower, or a factory ``(name, scenario, limits, bearing) -> stepper``.
+    """
+    frame = BearingFrame(bearing if bearing is not None else scenario.bearing)
+    dt = scenario.dt
+    n = int(round((scenario.duration if duration is None else duration) / dt))
+    followers = scenario.followers
+    if controllers is None:
+        ctl: Mapping[str, Stepper] = {f: FollowerController(f, scenario.schedule, gains, limits, frame, dt)
+                                      for f in followers}
+    elif callable(controllers):
+        ctl = {f: controllers(f, scenario, limits, frame) for f in followers}
+    else:
+        ctl = controllers
+    poses = dict(scenario.robots)
+    vel = {r: (0.0, 0.0) for r in poses}
+    logs = {f: FollowerLog(f) for f in followers}
+    traj = {r: np.empty((n + 1, 3)) for r in poses}
+    cmds = {r: np.zeros((n + 1, 2)) for r in poses}
+    times = np.arange(n + 1) * dt
+    gl = scenario.group_leader
+    for k in range(n + 1):
+        t = k * dt
+        states = {r: RobotState(poses[r], *vel[r]) for r in poses}
+        new_vel = {}
+        for f in followers:
+            cmd = ctl[f].step(t, poses[f], states)
+            logs[f].add(cmd)
+            new_vel[f] = (cmd.v, cmd.w)
+        v, w = scenario.leader.command(t)
+        v, w, _ = saturate(v, w, *vel[gl], dt, limits)
+        new_vel[gl] = (v, w)
+        for r in poses:
+            traj[r][k] = poses[r].as_array()
+            cmds[r][k] = new_vel.get(r, (0.0, 0.0))
+        if k < n:
+            for r in poses:
+                vr, wr = new_vel.get(r, (0.0, 0.0))
+                poses[r] = arc_step(poses[r], vr, wr, dt)
+            vel = {r: new_vel.get(r, (0.0, 0.0)) for r in poses}
+    return SimResult(scenario, gains, frame, times, traj, cmds, logs)
