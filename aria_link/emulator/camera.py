@@ -27,6 +27,8 @@ from typing import Callable, Mapping, Sequence
 
 __all__ = ["CameraFix", "CameraStats", "CeilingCamera", "FieldOfView"]
 
+_TIME_EPS_S = 1e-9  # a poll this close before a frame's time takes the frame (rounding of summed time steps)
+
 TruePoses = Mapping[str, tuple[float, float, float]]
 
 
@@ -145,7 +147,8 @@ class CeilingCamera:
         self.outages = [(float(a), float(b)) for a, b in outages]
         self.stats = CameraStats()
         self._rng = random.Random(seed)
-        self._next_frame_s = start_s
+        self._start_s = start_s
+        self._frame_index = 0
         self._seq = 0
         self._in_flight: list[tuple[float, int, CameraFix]] = []
         self._order = 0
@@ -156,13 +159,13 @@ class CeilingCamera:
             if self._clock is None:
                 raise ValueError("poll() needs now_s when the camera has no clock")
             now_s = self._clock()
-        if self._next_frame_s is None:
-            self._next_frame_s = now_s
-        if now_s >= self._next_frame_s:
+        if self._start_s is None:
+            self._start_s = now_s
+        due = self._start_s + self._frame_index * self.period_s
+        if now_s >= due - _TIME_EPS_S:
             self._take_frame(now_s)
             # next frame on the regular grid; frames missed between polls are skipped, not taken late
-            missed = math.floor((now_s - self._next_frame_s) / self.period_s)
-            self._next_frame_s += (missed + 1) * self.period_s
+            self._frame_index = math.floor((now_s + _TIME_EPS_S - self._start_s) / self.period_s) + 1
         out: list[CameraFix] = []
         while self._in_flight and self._in_flight[0][0] <= now_s:
             out.append(heapq.heappop(self._in_flight)[2])
