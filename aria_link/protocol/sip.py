@@ -106,7 +106,8 @@ class ChargeState(enum.IntEnum):
 
 
 def _wrap_pi(a: float) -> float:
-    return a - 2 * math.pi * math.floor((a + math.pi) / (2 * math.pi))
+    """Angle in (-pi, pi]."""
+    return a - 2 * math.pi * math.ceil((a - math.pi) / (2 * math.pi))
 
 
 @dataclass(slots=True)
