@@ -1,0 +1,100 @@
+"""Gain selection: bounds, the paper mode's cost against constant gains, grid versus scipy, fast mode rules."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from rhlf.control import Gains, P3DX_LIMITS, arc_step, control_law, lyapunov, saturate, tracking_error
+from rhlf.gains import (FAST_KTHETA, FAST_KX, FAST_KY, PAPER_CONSTANT, PAPER_KTHETA_BOUNDS, PAPER_KX_BOUNDS,
+                        FastGains, GainContext, PaperGains, ScipyPaperGains, make_gain_policy)
+from rhlf.geometry import Pose
+from rhlf.predict import SampledCost, paper_costs, sampled_costs
+from rhlf.scenario import load_scenario
+from rhlf.sim import simulate
+
+errs = st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-3, 3))
+vds = st.floats(-0.3, 0.3)
+wds = st.floats(-0.2, 0.2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(errs, vds, wds)
+def test_paper_gains_stay_in_bounds_and_never_cost_more_than_constant(e, vd, wd):
+    ctx = GainContext(np.array(e), vd, wd)
+    d = PaperGains().select(ctx)
+    assert PAPER_KX_BOUNDS[0] <= d.gains.k_x <= PAPER_KX_BOUNDS[1]
+    assert PAPER_KTHETA_BOUNDS[0] <= d.gains.k_theta <= PAPER_KTHETA_BOUNDS[1]
+    assert d.gains.k_x >= 0.01 and d.gains.k_theta >= 0.01          # condition (16): k >= q
+    const = paper_costs(e, vd, wd, np.array([PAPER_CONSTANT.k_x]), np.array([PAPER_CONSTANT.k_theta]))[0]
+    assert d.predicted_cost <= const + 1e-12
+
+
+def test_vectorised_and_scipy_selectors_agree_within_one_percent():
+    rng = np.random.default_rng(5)
+    grid, sp = PaperGains(), ScipyPaperGains()
+    for _ in range(25):
+        e = rng.uniform([-1, -1, -2], [1, 1, 2])
+        ctx = GainContext(e, float(rng.uniform(-0.3, 0.3)), float(rng.uniform(-0.2, 0.2)))
+        a, b = grid.select(ctx), sp.select(ctx)
+        assert a.predicted_cost <= 1.01 * b.predicted_cost
+        assert b.predicted_cost <= 1.01 * a.predicted_cost + 1e-12
+        # both report the true cost of the gains they chose
+        assert sp.cost(np.array([a.gains.k_x, a.gains.k_theta]), ctx) == pytest.approx(a.predicted_cost)
+
+
+@settings(max_examples=40, deadline=None)
+@given(errs, vds, wds, st.floats(-0.75, 0.75), st.floats(-1.7, 1.7))
+def test_fast_gains_come_from_the_candidate_sets(e, vd, wd, vp, wp):
+    d = FastGains().select(GainContext(np.array(e), vd, wd, vp, wp))
+    assert d.gains.k_x in FAST_KX and d.gains.k_y in FAST_KY and d.gains.k_theta in FAST_KTHETA
+
+
+def test_sampled_predictor_is_exact_for_the_sampled_plant():
+    """Terminal error predicted for one candidate equals a step-by-step simulation with exact arcs."""
+    g = Gains(0.8, 1.0, 8.0)
+    robot, desired = Pose(-0.3, 0.4, 0.9), Pose(0.0, 0.0, 0.1)
+    vd, wd, dt, n = 0.15, 0.05, 0.1, 20
+    vp = wp = 0.0
+    for _ in range(n):
+        v, w = control_law(tracking_error(robot, desired), vd, wd, g)
+        v, w, _ = saturate(v, w, vp, wp, dt, P3DX_LIMITS)
+        vp, wp = v, w
+        robot, desired = arc_step(robot, v, w, dt), arc_step(desired, vd, wd, dt)
+    e_true = tracking_error(robot, desired)
+    e0 = tracking_error(Pose(-0.3, 0.4, 0.9), Pose(0.0, 0.0, 0.1))
+    for i in range(3):
+        p = [0.0, 0.0, 0.0]
+        p[i] = 1.0
+        j = sampled_costs(e0, np.full(n, vd), np.full(n, wd), np.array([g.k_x]), np.array([g.k_y]),
+                          np.array([g.k_theta]), dt=dt, limits=P3DX_LIMITS, weights=SampledCost((0, 0, 0), tuple(p)))
+        assert j[0] == pytest.approx(e_true[i] ** 2, abs=1e-10)
+
+
+def test_fast_mode_k_y_changes_never_raise_the_lyapunov_function():
+    """At every change of k_y (outside relation changes) V with the new k_y is at most V at the last change."""
+    res = simulate(load_scenario("switch"), "fast", duration=20.0)
+    for log in res.logs.values():
+        a = log.arrays()
+        ky = a["gains"][:, 2]
+        v_ref = None
+        changes = 0
+        for k in range(len(ky)):
+            if k == 0 or ky[k] != ky[k - 1]:
+                v_now = lyapunov(a["e"][k], ky[k])
+                if v_ref is not None:
+                    assert v_now <= v_ref + 1e-12
+                    changes += 1
+                v_ref = v_now
+        assert changes >= 1                         # the receding horizon does retune k_y
+
+
+def test_fast_leader_prediction_extrapolates_desired_motion():
+    ctx = GainContext(np.zeros(3), 0.1, 0.0, vd_rate=0.2, dt=0.1)
+    vd, wd = FastGains(horizon_s=1.0).desired_sequence(ctx)
+    assert vd[0] == pytest.approx(0.11) and vd[-1] == pytest.approx(0.29)
+    vd, _ = FastGains(horizon_s=1.0, predict_leader=False).desired_sequence(ctx)
+    assert np.all(vd == 0.1)
+
+
+def test_unknown_mode_is_rejected():
+    with pytest.raises(ValueError, match="unknown gain mode"):
+        make_gain_policy("fastest")

@@ -1,0 +1,90 @@
+"""Metrics, scenarios, the simulator and the ``rhlf simulate`` command."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from aria_tools.rhlf_cli import main
+from rhlf.formation import FormationError
+from rhlf.metrics import Phase, follower_metrics, settling_time
+from rhlf.scenario import builtin_names, load_scenario, scenario_from_dict
+from rhlf.sim import simulate
+
+
+def test_settling_time_definition():
+    t = np.arange(0, 10, 0.1)
+    x = np.where(t < 3.05, 1.0, 0.0)
+    assert settling_time(t, x, 0.5, 0.0, 10.0) == pytest.approx(3.1)
+    assert settling_time(t, x, 0.5, 2.0, 10.0) == pytest.approx(1.1)
+    assert settling_time(t, np.zeros_like(t), 0.5, 0.0, 10.0) == 0.0
+    late = np.where(t < 8.5, 1.0, 0.0)                 # holds for less than 2 s before the end
+    assert settling_time(t, late, 0.5, 0.0, 10.0) is None
+    assert settling_time(t, np.ones_like(t), 0.5, 0.0, 10.0) is None
+
+
+def test_follower_metrics_integral_and_ranges():
+    t = np.linspace(0, 2, 21)
+    e = np.column_stack([np.ones_like(t), np.zeros_like(t), np.zeros_like(t)])
+    g = np.column_stack([np.linspace(0.1, 0.5, 21), np.full(21, 0.3), np.ones(21)])
+    m = follower_metrics(t, e, g, [Phase("all", 0, 2)])
+    assert m.ie2 == pytest.approx(2.0)
+    assert m.k_x == pytest.approx((0.1, 0.5)) and m.k_theta == (0.3, 0.3) and m.k_y is None
+
+
+def test_builtin_scenarios_load_with_the_notes_values():
+    assert {"switch", "backwards", "stop"} <= set(builtin_names())
+    s = load_scenario("switch")
+    assert list(s.robots) == ["R1", "R2", "R3"]
+    assert s.robots["R2"].theta == pytest.approx(-math.pi / 2)
+    assert [p.name for p in s.phases] == ["collateral", "sequential"]
+    assert s.schedule.switch_times() == (60.0,)
+    assert s.leader.command(140.0) == (0.15, 0.05)
+    b = load_scenario("backwards")
+    assert b.leader.command(10.0) == (-0.15, 0.0)
+
+
+def test_scenario_errors_are_clear():
+    with pytest.raises(FileNotFoundError, match="switch"):
+        load_scenario("no-such-scenario")
+    doc = {"robots": {"R1": {"x": 0, "y": 0}, "R2": {"x": 1, "y": 0}},
+           "formations": {"f": {"R2": {"kind": "sbos", "leader": "R1", "l": 1.0}}},
+           "schedule": [{"t": 0, "formation": "g"}]}
+    with pytest.raises(FormationError, match="unknown formation 'g'"):
+        scenario_from_dict(doc)
+
+
+def test_scenario_file_by_path(tmp_path):
+    p = tmp_path / "pair.toml"
+    p.write_text('name = "pair"\nduration = 3.0\n[robots]\nA = { x = 0, y = 0 }\nB = { x = -1, y = 0.2 }\n'
+                 '[[leader]]\nt0 = 0\nt1 = 3\nv = 0.1\n[formations.f]\nB = { kind = "sbos", leader = "A", l = 1.0, '
+                 'psi_deg = 180 }\n[[schedule]]\nt = 0\nformation = "f"\n')
+    res = simulate(load_scenario(p), "constant")
+    assert len(res.logs["B"].t) == 31
+
+
+def test_simulation_is_deterministic_and_keeps_phases():
+    a = simulate(load_scenario("backwards"), "paper", duration=5.0).document()
+    b = simulate(load_scenario("backwards"), "paper", duration=5.0).document()
+    a.pop("decision_time_s"), b.pop("decision_time_s")
+    assert a == b
+
+
+def test_cli_json_document_shape(capsys):
+    assert main(["simulate", "stop", "--gains", "fast", "--json"]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads(out)
+    assert set(doc) == {"scenario", "gains", "bearing", "followers", "decision_time_s"}
+    assert doc["scenario"] == "stop" and doc["gains"] == "fast" and doc["bearing"] == "leader"
+    r2 = doc["followers"]["R2"]
+    assert {"phases", "ie2", "k_x", "k_theta"} <= set(r2)
+    assert [p["name"] for p in r2["phases"]] == ["moving", "stopped"]
+    assert set(r2["phases"][0]) == {"name", "t0", "t1", "t_ey", "t_e"}
+    assert set(doc["decision_time_s"]) == {"median", "max"}
+
+
+def test_cli_table_and_bad_scenario(capsys):
+    assert main(["simulate", "switch", "--gains", "constant", "--bearing", "world", "--duration", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "R2" in out and "R3" in out and "collateral" in out and "bearing world" in out
+    assert main(["simulate", "nowhere"]) == 2

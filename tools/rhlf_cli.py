@@ -1,0 +1,36 @@
+"""The ``rhlf`` program: formation control tools, one subcommand per module.
+
+To add a subcommand, write a module in this package with ``register(subparsers)`` (which adds its parser
+and sets ``func=handler``, a function taking the parsed args and returning an exit code) and add its
+name to :data:`SUBCOMMANDS` below: one line.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Modules (in package ``aria_tools``) that each register one subcommand.
+SUBCOMMANDS = (
+    "rhlf_simulate",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(prog="rhlf", description="Receding-horizon leader-follower formation control")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in SUBCOMMANDS:
+        importlib.import_module(f"{__package__ or 'aria_tools'}.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``rhlf`` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
