@@ -115,6 +115,12 @@ def test_clock_and_bad_parameters():
     now = [0.0]
     cam = CeilingCamera(w.poses, clock=lambda: now[0], latency_s=0.0)
     assert len(cam.poll()) == 2
+
+    class ClockObject:
+        def now(self) -> float:
+            return 1.0
+
+    assert len(CeilingCamera(w.poses, clock=ClockObject(), latency_s=0.0).poll()) == 2
     with pytest.raises(ValueError):
         CeilingCamera(w.poses).poll()
     for bad in (dict(frame_rate_hz=0.0), dict(latency_s=-1.0), dict(outlier_fraction=1.5)):

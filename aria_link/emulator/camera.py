@@ -23,7 +23,7 @@ import heapq
 import math
 import random
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 __all__ = ["CameraFix", "CameraStats", "CeilingCamera", "FieldOfView"]
 
@@ -99,7 +99,8 @@ class CameraStats:
 class CeilingCamera:
     """An emulated ceiling camera over a world whose true poses ``truth()`` returns.
 
-    Parameters (SI units): ``clock`` gives the time (s) when :meth:`poll` is called without one;
+    Parameters (SI units): ``clock`` gives the time (s) when :meth:`poll` is called without one (a callable, or
+    an object with a ``now()`` method such as ``aria_link.clock.VirtualClock``);
     ``field_of_view`` the rectangle seen; ``frame_rate_hz`` the frame rate; ``latency_s`` the delay from image
     to delivery, ``latency_jitter_s`` the standard deviation of a seeded random addition to it (never making it
     negative; with jitter, fixes may arrive out of order); ``noise_std_m``/``noise_std_rad`` the Gaussian noise
@@ -112,7 +113,7 @@ class CeilingCamera:
     def __init__(
         self,
         truth: Callable[[], TruePoses],
-        clock: Callable[[], float] | None = None,
+        clock: Callable[[], float] | Any | None = None,
         field_of_view: FieldOfView | None = None,
         frame_rate_hz: float = 10.0,
         latency_s: float = 0.5,
@@ -134,7 +135,8 @@ class CeilingCamera:
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1]")
         self._truth = truth
-        self._clock = clock
+        # a plain callable, or a clock object with now() such as aria_link.clock.RealClock/VirtualClock
+        self._clock = getattr(clock, "now", clock)
         self.field_of_view = field_of_view or FieldOfView()
         self.period_s = 1.0 / frame_rate_hz
         self.latency_s = latency_s
