@@ -21,8 +21,6 @@ SIP_STOPPED = 0x32
 SIP_MOVING = 0x33
 
 _FIXED = struct.Struct("<HHhhhBHhHBb")  # 19 bytes
-_TAIL12 = struct.Struct("<HBBBHBhH")  # gripper group, battery x10, charge, rotvel, fault flags
-_TAIL24 = struct.Struct("<HBBBHBhHhbbII")
 _SONAR_STRUCTS: dict[int, struct.Struct] = {}
 
 #: Optional tail groups in wire order: (names of the fields in the group, struct format)
@@ -39,6 +37,14 @@ TAIL_GROUPS: tuple[tuple[tuple[str, ...], str], ...] = (
     (("flags3",), "<I"),
 )
 _GROUP_STRUCTS = tuple((names, struct.Struct(fmt)) for names, fmt in TAIL_GROUPS)
+_TAIL_FIELDS = sum(len(names) for names, _ in TAIL_GROUPS)
+# For k whole groups: (bytes they take, one struct unpacking them all, None padding for the rest)
+_TAIL_PREFIXES = []
+for _k in range(len(TAIL_GROUPS) + 1):
+    _fmt = "<" + "".join(fmt[1:] for _, fmt in TAIL_GROUPS[:_k])
+    _n = sum(len(names) for names, _ in TAIL_GROUPS[:_k])
+    _TAIL_PREFIXES.append((struct.calcsize(_fmt), struct.Struct(_fmt), (None,) * (_TAIL_FIELDS - _n)))
+_TAIL_PREFIXES = tuple(_TAIL_PREFIXES)
 
 
 def _sonar_struct(n: int) -> struct.Struct:
@@ -303,26 +309,12 @@ def decode_sip(type_: int, p: bytes, profile: RobotProfile | None = None) -> Mot
         sonar = tuple(zip(flat[0::2], flat[1::2]))
     else:
         sonar = ()
-    sip = MotorSip(type_ == SIP_MOVING, x & 0x7FFF, y & 0x7FFF, th, lv, rv, batt, stall, control, flags,
-                   compass, sonar, profile=profile)
     rest = size - k
-    if rest >= 24:
-        (sip.gripper_port, sip.analog, sip.digital_in, sip.digital_out, sip.battery_x10, sip.charge_state,
-         sip.rotvel_x10, sip.fault_flags, sip.lat_vel, sip.temperature, sip.state_of_charge,
-         sip.controller_time_us, sip.flags3) = _TAIL24.unpack_from(p, k)
-    elif rest >= 12:
-        (sip.gripper_port, sip.analog, sip.digital_in, sip.digital_out, sip.battery_x10, sip.charge_state,
-         sip.rotvel_x10, sip.fault_flags) = _TAIL12.unpack_from(p, k)
-        _decode_groups(sip, p, k + 12, 5)
-    elif rest:
-        _decode_groups(sip, p, k, 0)
-    return sip
+    groups = len(_TAIL_PREFIXES) - 1
+    while _TAIL_PREFIXES[groups][0] > rest:
+        groups -= 1
+    _, tail_struct, padding = _TAIL_PREFIXES[groups]
+    tail = tail_struct.unpack_from(p, k) + padding if groups else padding
+    return MotorSip(type_ == SIP_MOVING, x & 0x7FFF, y & 0x7FFF, th, lv, rv, batt, stall, control, flags,
+                    compass, sonar, *tail, profile)
 
-
-def _decode_groups(sip: MotorSip, p: bytes, offset: int, first_group: int) -> None:
-    for names, st in _GROUP_STRUCTS[first_group:]:
-        if offset + st.size > len(p):
-            return
-        for name, value in zip(names, st.unpack_from(p, offset)):
-            setattr(sip, name, value)
-        offset += st.size
