@@ -19,7 +19,8 @@ Correction
     odometry pose at that instant is interpolated between the samples either side), and everything after it is
     re-applied; later fixes in the history are re-gated and re-applied too, so fixes arriving out of order give
     the same result as fixes arriving in order. A fix older than the history is dropped and counted
-    (``too_old``). A fix newer than the newest odometry sample waits (``pending``) until odometry covers its time.
+    (``too_old``). A fix newer than the newest odometry sample waits (``pending``) until odometry covers its time
+    (at most ``history_s`` of waiting fixes are kept, so a stopped odometry stream does not fill memory).
 
 Gating
     A fix is applied only if its squared Mahalanobis distance d² = νᵀ S⁻¹ ν (ν the innovation with the heading
@@ -40,6 +41,13 @@ No lock-out after an outage
        candidate), the estimator re-initialises to the candidate and counts a re-initialisation. A fix accepted
        by the main filter discards the candidate. Wild outliers scatter, so they do not agree with each other and
        do not trigger it; a consistent camera does, after ``reinit_after`` frames.
+
+Noise model
+    The odometry noise is a random walk (variance proportional to distance and rotation). Systematic slip (one
+    wheel always losing a few per cent) makes the true drift grow faster than that over long stretches without
+    the camera, so after a long outage the covariance can be smaller than the error: mechanism 2 above covers
+    that case. With the camera running, the defaults are on the cautious side (in the tests the normalised error
+    squared averages about 1, against 3 for an exact model), which keeps correct fixes inside the gate.
 
 Initialisation
     From the first fix that carries a heading (the paper's "posture initialisation"; (x, y)-only fixes before
@@ -412,6 +420,11 @@ class PoseEstimator:
             if self._last_odo_t > -math.inf and fix.t > self._last_odo_t:
                 self._pending.append(fix)
                 self._pending.sort(key=lambda f: f.t)
+                # odometry may have stopped: keep no more than history_s of waiting fixes
+                horizon = self._pending[-1].t - self.config.history_s
+                while self._pending[0].t < horizon:
+                    self._pending.pop(0)
+                    self._counts["fixes_too_old"] += 1
                 return FixOutcome.PENDING
             if fix.t < self._last_odo_t:
                 self._counts["fixes_delayed"] += 1

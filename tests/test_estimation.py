@@ -313,6 +313,11 @@ def test_too_old_fix_is_dropped_and_future_fix_waits_for_odometry():
     assert (s.fixes_too_old, s.fixes_pending, s.fixes_applied) == (1, 0, 2)
     with pytest.raises(ValueError):
         est.estimate(1.0)
+    # odometry stops while the camera goes on: waiting fixes are bounded by the history
+    for k in range(1, 41):
+        assert est.add_fix(5.2 + 0.1 * k, 2.6, 0.0, 0.0) is FixOutcome.PENDING
+    s = est.stats()
+    assert s.fixes_pending <= 21 and s.fixes_too_old == 1 + (40 - s.fixes_pending)
 
 
 # ------------------------------------------------------------------------------------------------- queries
