@@ -687,22 +687,27 @@ class PoseEstimator:
         by = -s0 * dxo + c0 * dyo
         dth = _wrap(p1[2] - p0[2])
         dist = math.hypot(bx, by)
-        x, y, th = track.x
+        x, y, th = track.x.tolist()
         ct, st = math.cos(th), math.sin(th)
-        new_x = np.array([x + ct * bx - st * by, y + st * bx + ct * by, _wrap(th + dth + 0.0)])
-        F = np.array([[1.0, 0.0, -st * bx - ct * by], [0.0, 1.0, ct * bx - st * by], [0.0, 0.0, 1.0]])
+        th1 = _wrap(th + dth)
+        new_x = np.array([x + ct * bx - st * by, y + st * bx + ct * by, th1])
+        # F = I + [[0, 0, a], [0, 0, b], [0, 0, 0]]: P' = F P Fᵀ + Q written out (3×3 numpy calls cost more)
+        a, b = -st * bx - ct * by, ct * bx - st * by
         dt = max(dt, 0.0)
         va = c.along_var_per_m * dist + c.position_var_per_s * dt
         vl = c.lateral_var_per_m * dist + c.position_var_per_s * dt
         vh = c.heading_var_per_m * dist + c.heading_var_per_rad * abs(dth) + c.heading_var_per_s * dt
         # body-frame position noise rotated to the world frame (axes of the heading after the step)
-        c1, s1 = math.cos(new_x[2]), math.sin(new_x[2])
-        qxx = c1 * c1 * va + s1 * s1 * vl
-        qyy = s1 * s1 * va + c1 * c1 * vl
-        qxy = c1 * s1 * (va - vl)
-        Q = np.array([[qxx, qxy, 0.0], [qxy, qyy, 0.0], [0.0, 0.0, vh]])
-        P = F @ track.P @ F.T + Q
-        return _Track(new_x, 0.5 * (P + P.T))
+        c1, s1 = math.cos(th1), math.sin(th1)
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = track.P.tolist()
+        q00 = p00 + 2.0 * a * p02 + a * a * p22 + c1 * c1 * va + s1 * s1 * vl
+        q01 = p01 + a * p12 + b * p02 + a * b * p22 + c1 * s1 * (va - vl)
+        q02 = p02 + a * p22
+        q11 = p11 + 2.0 * b * p12 + b * b * p22 + s1 * s1 * va + c1 * c1 * vl
+        q12 = p12 + b * p22
+        q22 = p22 + vh
+        P = np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
+        return _Track(new_x, P)
 
     def _update(self, track: _Track, fix: _Fix) -> tuple[float, _Track]:
         """Squared Mahalanobis distance of ``fix`` from ``track`` and the corrected track (Joseph form)."""
