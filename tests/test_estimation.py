@@ -367,3 +367,34 @@ def test_bank_keeps_one_estimator_per_robot():
     assert bank.estimate("leader") is None
     assert bank.estimate("nobody") is None
     assert "f1" in bank and "nobody" not in bank
+
+
+def test_one_prediction_is_the_ekf_formula():
+    """P' = F P Fᵀ + Q with F the motion Jacobian and Q the body-frame noise turned into the world frame."""
+    cfg = EstimatorConfig()
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        A = rng.normal(size=(3, 3)) * 0.05
+        P = A @ A.T + np.eye(3) * 1e-4
+        x0 = (rng.normal(), rng.normal(), rng.uniform(-3, 3))
+        p0 = rng.normal(size=3)
+        p1 = p0 + rng.normal(size=3) * 0.05
+        est = PoseEstimator(cfg)
+        est.add_odometry(0.0, *p0)
+        est.initialise(*x0, t_s=0.0, cov=P)
+        est.add_odometry(0.1, *p1)
+        e = est.estimate()
+        c0, s0 = math.cos(p0[2]), math.sin(p0[2])
+        bx, by = c0 * (p1[0] - p0[0]) + s0 * (p1[1] - p0[1]), -s0 * (p1[0] - p0[0]) + c0 * (p1[1] - p0[1])
+        dth = p1[2] - p0[2]
+        th = x0[2]
+        expect = (x0[0] + math.cos(th) * bx - math.sin(th) * by, x0[1] + math.sin(th) * bx + math.cos(th) * by)
+        assert e.pose[:2] == pytest.approx(expect)
+        F = np.array([[1, 0, -math.sin(th) * bx - math.cos(th) * by], [0, 1, math.cos(th) * bx - math.sin(th) * by], [0, 0, 1]])
+        d, th1 = math.hypot(bx, by), th + dth
+        R = np.array([[math.cos(th1), -math.sin(th1)], [math.sin(th1), math.cos(th1)]])
+        Q = np.zeros((3, 3))
+        Q[:2, :2] = R @ np.diag([cfg.along_var_per_m * d + cfg.position_var_per_s * 0.1,
+                                 cfg.lateral_var_per_m * d + cfg.position_var_per_s * 0.1]) @ R.T
+        Q[2, 2] = cfg.heading_var_per_m * d + cfg.heading_var_per_rad * abs(dth) + cfg.heading_var_per_s * 0.1
+        assert np.allclose(e.cov, F @ P @ F.T + Q, atol=1e-12)
