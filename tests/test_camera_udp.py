@@ -8,7 +8,7 @@ import pytest
 
 from rhlf.camera_msg import CameraFixMessage
 from rhlf.estimation import FixOutcome, PoseEstimatorBank
-from rhlf.runtime.camera_udp import CameraUdpReceiver, CameraUdpSender, ReceivedFix
+from rhlf.runtime.camera_udp import CameraUdpReceiver, CameraUdpSender, ReceivedFix, feed_bank
 
 TIMEOUT_S = 10.0  # generous: we wait on conditions, this only bounds a failure
 
@@ -66,3 +66,19 @@ def test_full_queue_drops_and_counts():
         rx.get(TIMEOUT_S), rx.get(TIMEOUT_S)
         with pytest.raises(queue.Empty):
             rx.get(0.0)
+
+
+def test_feed_bank_routes_fixes_and_ignores_unknown_robots():
+    bank = PoseEstimatorBank(robots=["leader", "f1"])
+    for r in ("leader", "f1"):
+        bank.add_odometry(r, 0.0, 0.0, 0.0, 0.0)
+        bank.add_odometry(r, 1.0, 0.0, 0.0, 0.0)
+    with CameraUdpReceiver(feed_bank(bank, robots=["leader", "f1"]), port=0) as rx:
+        with CameraUdpSender(*rx.address) as tx:
+            tx.send_fix("leader", 0.5, 1.0, 1.0, 0.0)
+            tx.send_fix("f1", 0.5, -1.0, 1.0, 3.0)
+            tx.send_fix("stranger", 0.5, 0.0, 0.0, 0.0)
+            assert rx.wait_for(lambda s: s.fixes >= 3, TIMEOUT_S)
+    assert bank.estimate("leader").pose == pytest.approx((1.0, 1.0, 0.0))
+    assert bank.estimate("f1").pose == pytest.approx((-1.0, 1.0, 3.0))
+    assert "stranger" not in bank

@@ -75,3 +75,39 @@ def test_any_delays_and_order_give_the_timely_result(fixes):
     sa, sb = timely.stats(), late.stats()
     assert (sa.fixes_applied, sa.fixes_rejected) == (sb.fixes_applied, sb.fixes_rejected)
     assert sa.fixes_applied + sa.fixes_rejected + sa.fixes_pending == len(fixes)
+
+
+def test_concurrent_feeding_from_two_threads_gives_the_sequential_result():
+    """Odometry from one thread and fixes from another, interleaved arbitrarily: same as one thread."""
+    import threading
+
+    cfg = EstimatorConfig(history_s=10.0)
+    fixes = [(0.1 + 0.3 * k, 0.0, k % 3 != 0) for k in range(13)]
+
+    def build() -> PoseEstimator:
+        est = PoseEstimator(cfg)
+        est.add_odometry(*odometry(0))
+        est.initialise(1.0, 2.0, 0.3, t_s=0.0)
+        return est
+
+    def add_fixes(est: PoseEstimator) -> None:
+        for ti, _, head in fixes:
+            x, y, th = truth(ti)
+            est.add_fix(ti, x, y, th if head else None)
+
+    def add_odo(est: PoseEstimator) -> None:
+        for k in range(1, N_ODO + 1):
+            est.add_odometry(*odometry(k))
+
+    sequential = build()
+    add_odo(sequential)
+    add_fixes(sequential)
+    for _ in range(5):
+        est = build()
+        threads = [threading.Thread(target=add_odo, args=(est,)), threading.Thread(target=add_fixes, args=(est,))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10.0)
+        assert np.allclose(est.estimate().pose, sequential.estimate().pose, atol=1e-9)
+        assert est.stats().fixes_applied == sequential.stats().fixes_applied == len(fixes)

@@ -5,15 +5,12 @@ binds 127.0.0.1 by default (pass ``host="0.0.0.0"`` or the lab interface's addre
 on the network), decodes every datagram, and hands each valid fix, with its arrival time, to a callback or to a
 queue. Malformed or unknown-version datagrams are counted and logged with the reason, never raised.
 
-Feeding the estimator (the image time must be on the estimator's clock; ``to_local_time`` converts the
+Feeding the estimators (the image time must be on the estimators' clock; ``to_local_time`` converts the
 sender's time base if it differs)::
 
     bank = PoseEstimatorBank()
-    def on_fix(rx: ReceivedFix) -> None:
-        m = rx.msg
-        bank.add_fix(m.robot, rx.t_image_local_s, m.x_m, m.y_m, m.theta_rad, m.cov)
-    with CameraUdpReceiver(on_fix, port=DEFAULT_PORT):
-        ...
+    with CameraUdpReceiver(feed_bank(bank), port=DEFAULT_PORT):
+        ...   # bank.estimate("follower1") now follows the camera
 
 and on the camera workstation::
 
@@ -32,8 +29,9 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 from rhlf.camera_msg import CameraFixMessage, CameraMessageError, decode_fix, encode_fix
+from rhlf.estimation import PoseEstimatorBank
 
-__all__ = ["CameraUdpReceiver", "CameraUdpSender", "DEFAULT_PORT", "ReceiverStats", "ReceivedFix"]
+__all__ = ["CameraUdpReceiver", "CameraUdpSender", "DEFAULT_PORT", "ReceiverStats", "ReceivedFix", "feed_bank"]
 
 DEFAULT_PORT = 47810
 """UDP port of the camera-fix receiver unless configured otherwise."""
@@ -186,6 +184,27 @@ class CameraUdpReceiver:
             for k, v in inc.items():
                 setattr(self.stats, k, getattr(self.stats, k) + v)
             self._cond.notify_all()
+
+
+def feed_bank(bank: PoseEstimatorBank, robots: Sequence[str] | None = None) -> Callable[[ReceivedFix], None]:
+    """A receiver callback giving each fix to ``bank`` (at its image time on the receiver's clock).
+
+    With ``robots``, fixes for other robot ids are ignored (and logged once per id) instead of creating
+    estimators for them.
+    """
+    allowed = None if robots is None else set(robots)
+    unknown: set[str] = set()
+
+    def on_fix(rx: ReceivedFix) -> None:
+        m = rx.msg
+        if allowed is not None and m.robot not in allowed:
+            if m.robot not in unknown:
+                unknown.add(m.robot)
+                log.warning("camera fix for unknown robot %r ignored", m.robot)
+            return
+        bank.add_fix(m.robot, rx.t_image_local_s, m.x_m, m.y_m, m.theta_rad, m.cov)
+
+    return on_fix
 
 
 class CameraUdpSender:
