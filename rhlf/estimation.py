@@ -441,10 +441,12 @@ class PoseEstimator:
         t_s: float | None = None,
         cov: Sequence[Sequence[float]] | np.ndarray | None = None,
     ) -> None:
-        """Set the estimate to a given world pose (m, rad) at time ``t_s`` (s; default: the newest odometry time).
+        """Set the estimate to a given world pose (m, rad) at time ``t_s`` (s; default, and at most, the newest
+        odometry time).
 
-        ``cov`` is its 3×3 covariance (default from ``initial_std_m``/``initial_std_rad``). The odometry after
-        ``t_s`` in the history is re-applied; fixes before ``t_s`` no longer matter.
+        ``cov`` is its 3×3 covariance (default from ``initial_std_m``/``initial_std_rad``). The odometry and
+        fixes after ``t_s`` in the history are re-applied; fixes before ``t_s`` no longer matter. Raises
+        ValueError for a time before the history.
         """
         with self._lock:
             if t_s is None:
