@@ -1,0 +1,177 @@
+"""The team bus: one interface, an in-process backend (here) and a Zenoh backend (:mod:`rhlf.runtime.zenoh_bus`).
+
+Every message travels under the key ``{prefix}/{kind}/{sender}`` as the bytes of :class:`~rhlf.runtime.messages.Codec`.
+A receiver decodes and validates each message before any callback sees it; a malformed, unknown-version or
+forged message is counted, logged with its reason (once per distinct reason and then every 100th) and dropped.
+An exception in a callback is logged, never propagated into the bus's delivery thread.
+
+Use::
+
+    hub = InProcessHub()                   # one per team, for single-machine runs and tests
+    bus = InProcessBus(hub)                # one per agent or server
+    bus.subscribe("posture", on_posture)   # callback(Message)
+    bus.publish(Message("posture", "R1", seq, t, body))
+
+:class:`InProcessHub` delivers synchronously in the publisher's thread, in subscription order, so a
+virtual-clock run is deterministic. It also carries the faults the tests need: ``hub.drop`` takes a predicate
+``(key, data) -> bool`` that silently loses matching messages (e.g. one robot's postures).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .messages import KINDS, Codec, Message, MessageError
+
+log = logging.getLogger(__name__)
+
+Callback = Callable[[Message], None]
+
+
+@dataclass
+class BusStats:
+    """Counters of one bus endpoint."""
+
+    published: int = 0
+    received: int = 0
+    rejected: int = 0
+    callback_errors: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+    """Rejections by reason (first 60 characters of the reason)."""
+
+
+def topic_key(prefix: str, kind: str, sender: str) -> str:
+    """The key a message is published under."""
+    return f"{prefix}/{kind}/{sender}"
+
+
+class TeamBus:
+    """Common part of every backend: encoding, validation, dispatch by kind, statistics.
+
+    Subclasses implement :meth:`_put` (send bytes under a key) and call :meth:`_deliver` for every
+    received sample. ``prefix`` separates teams sharing one network.
+    """
+
+    def __init__(self, prefix: str = "rhlf/team", codec: Codec | None = None) -> None:
+        self.prefix = prefix.rstrip("/")
+        self.codec = codec or Codec()
+        self.stats = BusStats()
+        self._subs: dict[str | None, list[Callback]] = {}
+        self._lock = threading.Lock()
+        self.closed = False
+
+    # ------------------------------------------------------------------ sending
+    def publish(self, msg: Message) -> None:
+        """Encode, validate and send a message (raises MessageError for an invalid outgoing one)."""
+        if self.closed:
+            return
+        data = self.codec.encode(msg)
+        self.stats.published += 1
+        self._put(topic_key(self.prefix, msg.kind, msg.sender), data)
+
+    def publish_raw(self, kind: str, sender: str, data: bytes) -> None:
+        """Send bytes as they are under the key of ``kind``/``sender`` (for tests of the receivers' validation)."""
+        self._put(topic_key(self.prefix, kind, sender), bytes(data))
+
+    def _put(self, key: str, data: bytes) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ receiving
+    def subscribe(self, kind: str | None, callback: Callback) -> None:
+        """Call ``callback(message)`` for every valid message of ``kind`` (None: every kind)."""
+        if kind is not None and kind not in KINDS:
+            raise ValueError(f"unknown message kind {kind!r}; known: {KINDS}")
+        with self._lock:
+            self._subs.setdefault(kind, []).append(callback)
+
+    def _deliver(self, key: str, data: bytes) -> None:
+        if self.closed:
+            return
+        try:
+            msg = self.codec.decode(data)
+            expected = topic_key(self.prefix, msg.kind, msg.sender)
+            if key != expected:
+                raise MessageError(f"{msg.kind} message from {msg.sender!r} arrived under key {key!r}, "
+                                   f"expected {expected!r}")
+        except MessageError as exc:
+            self._reject(key, str(exc))
+            return
+        self.stats.received += 1
+        with self._lock:
+            callbacks = list(self._subs.get(msg.kind, ())) + list(self._subs.get(None, ()))
+        for cb in callbacks:
+            try:
+                cb(msg)
+            except Exception:  # noqa: BLE001 - a bad handler must not kill the bus thread
+                self.stats.callback_errors += 1
+                log.exception("team bus: handler %r failed on a %s message from %s", cb, msg.kind, msg.sender)
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count and log a message a receiver refused after decoding (e.g. not from the group server)."""
+        self._reject(key, reason)
+
+    def _reject(self, key: str, reason: str) -> None:
+        self.stats.rejected += 1
+        short = reason[:60]
+        n = self.stats.reasons.get(short, 0) + 1
+        self.stats.reasons[short] = n
+        if n == 1 or n % 100 == 0:
+            log.warning("team bus: rejected message on %s (%d so far for this reason): %s", key, n, reason)
+
+    def close(self) -> None:
+        """Stop sending and delivering."""
+        self.closed = True
+
+    def __enter__(self) -> "TeamBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class InProcessHub:
+    """The shared medium of :class:`InProcessBus` endpoints (one per team in one process)."""
+
+    def __init__(self) -> None:
+        self._endpoints: list[InProcessBus] = []
+        self._lock = threading.Lock()
+        self.drop: Callable[[str, bytes], bool] | None = None
+        self.dropped = 0
+
+    def attach(self, bus: "InProcessBus") -> None:
+        with self._lock:
+            self._endpoints.append(bus)
+
+    def detach(self, bus: "InProcessBus") -> None:
+        with self._lock:
+            if bus in self._endpoints:
+                self._endpoints.remove(bus)
+
+    def send(self, key: str, data: bytes, prefix: str) -> None:
+        """Deliver to every endpoint of the same prefix (the sender included, as Zenoh does)."""
+        drop = self.drop
+        if drop is not None and drop(key, data):
+            self.dropped += 1
+            return
+        with self._lock:
+            targets = [b for b in self._endpoints if b.prefix == prefix]
+        for b in targets:
+            b._deliver(key, data)
+
+
+class InProcessBus(TeamBus):
+    """A bus endpoint on an :class:`InProcessHub`: synchronous, in-order, deterministic delivery."""
+
+    def __init__(self, hub: InProcessHub, prefix: str = "rhlf/team", codec: Codec | None = None) -> None:
+        super().__init__(prefix, codec)
+        self.hub = hub
+        hub.attach(self)
+
+    def _put(self, key: str, data: bytes) -> None:
+        self.hub.send(key, data, self.prefix)
+
+    def close(self) -> None:
+        super().close()
+        self.hub.detach(self)

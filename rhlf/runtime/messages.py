@@ -1,0 +1,295 @@
+"""Team-bus messages: versioned, validated JSON documents with a sender id, a sequence number and timestamps.
+
+Every message on the team bus is one UTF-8 JSON object::
+
+    {"v": 1, "kind": "posture", "sender": "R1", "seq": 812, "t": 81.2, "body": {...}}
+
+=========  ====================================================================================================
+field      meaning
+=========  ====================================================================================================
+v          schema version, the integer :data:`VERSION` (1); any other value is rejected
+kind       one of :data:`KINDS` (below)
+sender     id of the publishing agent or group server, 1–64 characters ``[A-Za-z0-9_.-]``
+seq        per-sender sequence number, integer ≥ 0 (lets a receiver drop duplicates and old messages)
+t          publish time, s, on the team's time base (virtual time in the demo; synchronised wall time in a lab)
+body       the kind's fields, all SI (m, s, rad, m/s, rad/s)
+sig        optional: hex HMAC-SHA256 of the other fields when the team shares a key (:class:`Codec`)
+=========  ====================================================================================================
+
+Kinds and their bodies:
+
+``posture`` (an agent, about its own robot)
+    ``robot``, ``t_pose`` (s, time of the estimate), ``x``, ``y`` (m), ``theta`` (rad), ``v`` (m/s), ``w``
+    (rad/s), optional ``std`` = [σx m, σy m, σθ rad], ``state`` (an :data:`AGENT_STATES` value).
+``status`` (an agent)
+    ``robot``, ``state``, ``reason`` (text), optional ``link`` (the client's link state as text).
+``fix`` (the group server, a camera fix for one robot)
+    ``robot``, ``t_image`` (s), ``x``, ``y`` (m), optional ``theta`` (rad), ``std_m`` (m), ``std_rad`` (rad).
+``formation`` (the group server: the schedule in force)
+    ``t0`` (s, team time at which schedule time 0 falls), ``schedule``: the scenario TOML tables
+    ``{"robots": [...], "group_leader": ..., "formations": {...}, "schedule": [...]}``.
+``command`` (the group server: leader and group commands)
+    ``target`` (a robot id or ``"*"``), ``action`` (one of :data:`ACTIONS`), for ``teleop`` ``v`` (m/s) and
+    ``w`` (rad/s), for ``start`` ``t0`` (s).
+``team`` (the group server: every robot's latest posture and who is lost)
+    ``postures``: {robot: posture body}, ``lost``: [robot ids], ``formation``: name in force or null.
+
+Validation (:func:`decode`) never trusts a field: wrong types, non-finite numbers, missing fields, unknown kinds,
+unknown versions and oversize documents raise :class:`MessageError` with the reason. Fields not listed are
+ignored, so version 1 can grow optional fields.
+"""
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+VERSION = 1
+#: Largest encoded message accepted (bytes).
+MAX_MESSAGE_BYTES = 64 * 1024
+KINDS = ("posture", "status", "fix", "formation", "command", "team")
+#: Kinds only the configured group server may send.
+SERVER_KINDS = frozenset({"fix", "formation", "command", "team"})
+AGENT_STATES = ("starting", "waiting", "running", "holding", "stopped", "link_lost", "exited")
+ACTIONS = ("start", "stop", "resume", "teleop", "shutdown")
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+class MessageError(ValueError):
+    """A bus message that is malformed, of an unknown kind or version, or not authentic; the text says why."""
+
+
+@dataclass(frozen=True)
+class Message:
+    """A decoded bus message (see the module docstring for the fields; ``t`` in s)."""
+
+    kind: str
+    sender: str
+    seq: int
+    t: float
+    body: Mapping[str, Any] = field(default_factory=dict)
+    v: int = VERSION
+
+
+# ------------------------------------------------------------------------------------------ field checks
+
+def _num(d: Mapping, key: str, where: str, required: bool = True) -> float | None:
+    if key not in d or d[key] is None:
+        if required:
+            raise MessageError(f"{where}: missing field {key!r}")
+        return None
+    x = d[key]
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise MessageError(f"{where}: field {key!r} must be a number, got {type(x).__name__}")
+    if not math.isfinite(x):
+        raise MessageError(f"{where}: field {key!r} must be finite, got {x!r}")
+    return float(x)
+
+
+def _ident(d: Mapping, key: str, where: str) -> str:
+    x = d.get(key)
+    if not isinstance(x, str) or not _ID.match(x):
+        raise MessageError(f"{where}: field {key!r} must be an id of 1-64 characters [A-Za-z0-9_.-], got {x!r}")
+    return x
+
+
+def _text(d: Mapping, key: str, where: str, limit: int = 500) -> str:
+    x = d.get(key, "")
+    if not isinstance(x, str) or len(x) > limit:
+        raise MessageError(f"{where}: field {key!r} must be a string of at most {limit} characters")
+    return x
+
+
+def _choice(d: Mapping, key: str, where: str, choices: tuple[str, ...]) -> str:
+    x = d.get(key)
+    if x not in choices:
+        raise MessageError(f"{where}: field {key!r} must be one of {list(choices)}, got {x!r}")
+    return x
+
+
+def _check_posture(b: Mapping, where: str) -> None:
+    _ident(b, "robot", where)
+    for k in ("t_pose", "x", "y", "theta", "v", "w"):
+        _num(b, k, where)
+    if b.get("std") is not None:
+        s = b["std"]
+        if not isinstance(s, list) or len(s) != 3:
+            raise MessageError(f"{where}: field 'std' must be a list of 3 numbers")
+        for i in range(3):
+            if _num({"s": s[i]}, "s", f"{where} std[{i}]") < 0:
+                raise MessageError(f"{where}: std[{i}] must be >= 0")
+    _choice(b, "state", where, AGENT_STATES)
+
+
+def _check_status(b: Mapping, where: str) -> None:
+    _ident(b, "robot", where)
+    _choice(b, "state", where, AGENT_STATES)
+    _text(b, "reason", where)
+    _text(b, "link", where, 64)
+
+
+def _check_fix(b: Mapping, where: str) -> None:
+    _ident(b, "robot", where)
+    for k in ("t_image", "x", "y"):
+        _num(b, k, where)
+    _num(b, "theta", where, required=False)
+    for k in ("std_m", "std_rad"):
+        val = _num(b, k, where, required=False)
+        if val is not None and not val > 0:
+            raise MessageError(f"{where}: field {k!r} must be > 0")
+
+
+def _check_formation(b: Mapping, where: str) -> None:
+    _num(b, "t0", where)
+    s = b.get("schedule")
+    if not isinstance(s, dict):
+        raise MessageError(f"{where}: field 'schedule' must be an object")
+    # the structure is checked by rhlf.formation when the receiver builds the schedule (FormationError)
+    for k in ("robots", "formations", "schedule"):
+        if k not in s:
+            raise MessageError(f"{where}: schedule lacks {k!r}")
+
+
+def _check_command(b: Mapping, where: str) -> None:
+    target = b.get("target")
+    if target != "*":
+        _ident(b, "target", where)
+    action = _choice(b, "action", where, ACTIONS)
+    if action == "teleop":
+        _num(b, "v", where)
+        _num(b, "w", where)
+    if action == "start":
+        _num(b, "t0", where)
+
+
+def _check_team(b: Mapping, where: str) -> None:
+    p = b.get("postures")
+    if not isinstance(p, dict):
+        raise MessageError(f"{where}: field 'postures' must be an object")
+    for name, body in p.items():
+        if not isinstance(body, dict):
+            raise MessageError(f"{where}: posture of {name!r} must be an object")
+        _check_posture(body, f"{where} postures[{name!r}]")
+    lost = b.get("lost", [])
+    if not isinstance(lost, list) or not all(isinstance(x, str) for x in lost):
+        raise MessageError(f"{where}: field 'lost' must be a list of robot ids")
+
+
+_CHECKS = {"posture": _check_posture, "status": _check_status, "fix": _check_fix,
+           "formation": _check_formation, "command": _check_command, "team": _check_team}
+
+
+# ------------------------------------------------------------------------------------------ codec
+
+class Codec:
+    """Encodes and decodes bus messages; with a ``key`` it signs them and rejects unsigned or forged ones.
+
+    The signature is HMAC-SHA256 over the canonical JSON (sorted keys, no spaces) of the document without
+    ``sig``. A team key proves membership of the team; what a member may say is checked by the receiver
+    (e.g. only the configured group server may send ``formation`` and ``command``; see
+    :func:`authorised`).
+    """
+
+    def __init__(self, key: bytes | None = None) -> None:
+        self.key = key
+
+    def _sign(self, doc: Mapping) -> str:
+        assert self.key is not None
+        canonical = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+        return hmac.new(self.key, canonical, hashlib.sha256).hexdigest()
+
+    def encode(self, msg: Message) -> bytes:
+        """The message as UTF-8 JSON bytes; validates first (raises :class:`MessageError`)."""
+        doc = {"v": msg.v, "kind": msg.kind, "sender": msg.sender, "seq": msg.seq, "t": msg.t,
+               "body": dict(msg.body)}
+        validate_document(doc)
+        if self.key is not None:
+            doc["sig"] = self._sign(doc)
+        data = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        if len(data) > MAX_MESSAGE_BYTES:
+            raise MessageError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        return data
+
+    def decode(self, data: bytes | str) -> Message:
+        """Parse and validate bytes from the bus; raises :class:`MessageError` with the reason."""
+        if isinstance(data, str):
+            data = data.encode("utf-8")
+        if len(data) > MAX_MESSAGE_BYTES:
+            raise MessageError(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        try:
+            doc = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise MessageError(f"not valid UTF-8 JSON: {exc}") from None
+        if not isinstance(doc, dict):
+            raise MessageError(f"a message must be a JSON object, got {type(doc).__name__}")
+        sig = doc.pop("sig", None)
+        validate_document(doc)
+        if self.key is not None:
+            if not isinstance(sig, str):
+                raise MessageError(f"unsigned message from {doc['sender']!r} (the team requires signatures)")
+            if not hmac.compare_digest(sig, self._sign(doc)):
+                raise MessageError(f"bad signature on a {doc['kind']} message claiming to be from {doc['sender']!r}")
+        return Message(doc["kind"], doc["sender"], int(doc["seq"]), float(doc["t"]), doc["body"], doc["v"])
+
+
+def _reject_constant(name: str) -> float:
+    raise MessageError(f"non-finite number {name} in message")
+
+
+def validate_document(doc: Mapping) -> None:
+    """Check a message document (a dict); raises :class:`MessageError` naming the first problem."""
+    v = doc.get("v")
+    if isinstance(v, bool) or v != VERSION:
+        raise MessageError(f"unknown message version {v!r} (this agent speaks version {VERSION})")
+    kind = doc.get("kind")
+    if kind not in KINDS:
+        raise MessageError(f"unknown message kind {kind!r} (known: {list(KINDS)})")
+    where = f"{kind} message"
+    _ident(doc, "sender", where)
+    seq = doc.get("seq")
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise MessageError(f"{where}: field 'seq' must be an integer >= 0, got {seq!r}")
+    _num(doc, "t", where)
+    body = doc.get("body")
+    if not isinstance(body, dict):
+        raise MessageError(f"{where}: field 'body' must be an object")
+    _CHECKS[kind](body, where)
+
+
+def authorised(msg: Message, server_id: str) -> str | None:
+    """Why ``msg`` must not be acted on (None if it may): server-only kinds from anyone but ``server_id``, and
+    posture/status messages whose sender is not the robot they describe."""
+    if msg.kind in SERVER_KINDS and msg.sender != server_id:
+        return f"{msg.kind} message from {msg.sender!r}, but only the group server {server_id!r} may send it"
+    if msg.kind in ("posture", "status") and msg.body.get("robot") != msg.sender:
+        return f"{msg.kind} message about {msg.body.get('robot')!r} sent by {msg.sender!r}"
+    return None
+
+
+# ------------------------------------------------------------------------------------------ body builders
+
+def posture_body(robot: str, t_pose: float, x: float, y: float, theta: float, v: float, w: float,
+                 state: str = "running", std: tuple[float, float, float] | None = None) -> dict:
+    """Body of a ``posture`` message (s, m, rad, m/s, rad/s)."""
+    b = {"robot": robot, "t_pose": float(t_pose), "x": float(x), "y": float(y), "theta": float(theta),
+         "v": float(v), "w": float(w), "state": state}
+    if std is not None:
+        b["std"] = [float(s) for s in std]
+    return b
+
+
+def fix_body(robot: str, t_image: float, x: float, y: float, theta: float | None, std_m: float | None = None,
+             std_rad: float | None = None) -> dict:
+    """Body of a ``fix`` message (s, m, rad)."""
+    b: dict[str, Any] = {"robot": robot, "t_image": float(t_image), "x": float(x), "y": float(y)}
+    if theta is not None:
+        b["theta"] = float(theta)
+    if std_m is not None:
+        b["std_m"] = float(std_m)
+    if std_rad is not None:
+        b["std_rad"] = float(std_rad)
+    return b

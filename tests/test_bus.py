@@ -1,0 +1,169 @@
+"""Team-bus messages and the in-process bus: schema, validation, signatures, authorisation, delivery, faults."""
+from __future__ import annotations
+
+import json
+import logging
+
+import pytest
+
+from rhlf.runtime.bus import InProcessBus, InProcessHub
+from rhlf.runtime.messages import Codec, Message, MessageError, authorised, fix_body, posture_body
+
+
+def _posture(seq=1, t=1.0, robot="R1", **kw):
+    return Message("posture", robot, seq, t, posture_body(robot, t, 1.0, 2.0, 0.5, 0.15, 0.0, **kw))
+
+
+def test_roundtrip_every_kind():
+    c = Codec()
+    msgs = [
+        _posture(std=(0.01, 0.01, 0.02)),
+        Message("status", "R2", 3, 2.0, {"robot": "R2", "state": "holding", "reason": "leader R1 stale"}),
+        Message("fix", "server", 4, 2.0, fix_body("R3", 1.5, 0.3, 0.2, None, 0.01)),
+        Message("formation", "server", 5, 0.0, {"t0": 0.0, "schedule": {"robots": ["R1", "R2"], "group_leader": "R1",
+                                                                       "formations": {}, "schedule": []}}),
+        Message("command", "server", 6, 3.0, {"target": "*", "action": "teleop", "v": 0.1, "w": 0.0}),
+        Message("team", "server", 7, 3.0, {"postures": {"R1": posture_body("R1", 3.0, 0, 0, 0, 0, 0)}, "lost": ["R3"]}),
+    ]
+    for m in msgs:
+        back = c.decode(c.encode(m))
+        assert back == m
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda d: d.update(v=2), "unknown message version 2"),
+    (lambda d: d.update(v="1"), "unknown message version"),
+    (lambda d: d.pop("v"), "unknown message version None"),
+    (lambda d: d.update(kind="gossip"), "unknown message kind"),
+    (lambda d: d.update(sender="R 1"), "'sender'"),
+    (lambda d: d.update(seq=-1), "'seq'"),
+    (lambda d: d.update(seq=True), "'seq'"),
+    (lambda d: d.update(t="now"), "'t' must be a number"),
+    (lambda d: d["body"].pop("x"), "missing field 'x'"),
+    (lambda d: d["body"].update(theta=[1]), "'theta' must be a number"),
+    (lambda d: d["body"].update(state="dancing"), "'state' must be one of"),
+    (lambda d: d["body"].update(std=[0.1, -1, 0.1]), "std[1] must be >= 0"),
+    (lambda d: d.update(body=[]), "'body' must be an object"),
+])
+def test_malformed_documents_rejected_with_reason(mutate, reason):
+    doc = json.loads(Codec().encode(_posture()))
+    mutate(doc)
+    with pytest.raises(MessageError) as err:
+        Codec().decode(json.dumps(doc).encode())
+    assert reason in str(err.value)
+
+
+@pytest.mark.parametrize("data, reason", [
+    (b"\xff\xfe", "not valid UTF-8 JSON"),
+    (b"{not json", "not valid UTF-8 JSON"),
+    (b"[1, 2]", "must be a JSON object"),
+    (b'{"v": 1, "kind": "posture", "sender": "R1", "seq": 1, "t": NaN, "body": {}}', "non-finite"),
+    (b"x" * (70 * 1024), "exceeds"),
+])
+def test_garbage_rejected(data, reason):
+    with pytest.raises(MessageError) as err:
+        Codec().decode(data)
+    assert reason in str(err.value)
+
+
+def test_signatures():
+    signed, other, plain = Codec(b"team-secret"), Codec(b"wrong"), Codec()
+    data = signed.encode(_posture())
+    assert signed.decode(data).sender == "R1"
+    with pytest.raises(MessageError, match="bad signature"):
+        other.decode(data)
+    with pytest.raises(MessageError, match="unsigned"):
+        signed.decode(plain.encode(_posture()))
+    doc = json.loads(data)
+    doc["body"]["x"] = 9.0                     # tampered in transit
+    with pytest.raises(MessageError, match="bad signature"):
+        signed.decode(json.dumps(doc).encode())
+
+
+def test_authorisation_rules():
+    cmd = Message("command", "R2", 1, 0.0, {"target": "R1", "action": "stop"})
+    assert "only the group server" in authorised(cmd, "server")
+    assert authorised(Message("command", "server", 1, 0.0, {"target": "R1", "action": "stop"}), "server") is None
+    spoof = Message("posture", "R2", 1, 0.0, posture_body("R1", 0, 0, 0, 0, 0, 0))
+    assert "sent by 'R2'" in authorised(spoof, "server")
+    assert authorised(_posture(), "server") is None
+
+
+def test_outgoing_invalid_message_raises():
+    with pytest.raises(MessageError):
+        Codec().encode(Message("posture", "R1", 0, float("nan"), posture_body("R1", 0, 0, 0, 0, 0, 0)))
+
+
+def test_in_process_delivery_order_kinds_and_isolation():
+    hub = InProcessHub()
+    a, b = InProcessBus(hub), InProcessBus(hub)
+    other_team = InProcessBus(hub, prefix="rhlf/other")
+    got, every, foreign = [], [], []
+    b.subscribe("posture", got.append)
+    b.subscribe(None, every.append)
+    other_team.subscribe(None, foreign.append)
+    for i in range(5):
+        a.publish(_posture(seq=i, t=0.1 * i))
+    a.publish(Message("status", "R1", 9, 1.0, {"robot": "R1", "state": "running", "reason": ""}))
+    assert [m.seq for m in got] == [0, 1, 2, 3, 4]
+    assert [m.kind for m in every] == ["posture"] * 5 + ["status"]
+    assert foreign == []
+    assert b.stats.received == 6 and a.stats.published == 6
+
+
+def test_malformed_on_the_bus_is_logged_and_never_raises(caplog):
+    hub = InProcessHub()
+    a, b = InProcessBus(hub), InProcessBus(hub)
+    got = []
+    b.subscribe(None, got.append)
+    with caplog.at_level(logging.WARNING, logger="rhlf.runtime.bus"):
+        a.publish_raw("posture", "R1", b"{broken")
+        a.publish_raw("posture", "R1", json.dumps({"v": 7, "kind": "posture"}).encode())
+        a.publish_raw("posture", "R2", Codec().encode(_posture(robot="R1")))   # wrong key for its sender
+    assert got == []
+    assert b.stats.rejected == 3
+    text = caplog.text
+    assert "not valid UTF-8 JSON" in text and "unknown message version 7" in text and "arrived under key" in text
+    a.publish(_posture())
+    assert len(got) == 1                       # still working after the garbage
+
+
+def test_failing_handler_does_not_break_delivery():
+    hub = InProcessHub()
+    a, b = InProcessBus(hub), InProcessBus(hub)
+    got = []
+
+    def bad(msg):
+        raise RuntimeError("boom")
+
+    b.subscribe("posture", bad)
+    b.subscribe("posture", got.append)
+    a.publish(_posture())
+    assert len(got) == 1 and b.stats.callback_errors == 1
+
+
+def test_hub_drop_fault_and_close():
+    hub = InProcessHub()
+    a, b = InProcessBus(hub), InProcessBus(hub)
+    got = []
+    b.subscribe("posture", got.append)
+    hub.drop = lambda key, data: key.endswith("/posture/R1")
+    a.publish(_posture(robot="R1"))
+    a.publish(_posture(robot="R2"))
+    assert [m.sender for m in got] == ["R2"] and hub.dropped == 1
+    hub.drop = None
+    b.close()
+    a.publish(_posture(robot="R1"))
+    assert len(got) == 1
+
+
+def test_signed_team_rejects_outsider():
+    hub = InProcessHub()
+    team = Codec(b"k")
+    member, receiver, outsider = InProcessBus(hub, codec=team), InProcessBus(hub, codec=team), InProcessBus(hub)
+    got = []
+    receiver.subscribe(None, got.append)
+    outsider.publish(Message("command", "server", 1, 0.0, {"target": "*", "action": "stop"}))
+    member.publish(_posture())
+    assert [m.kind for m in got] == ["posture"]
+    assert receiver.stats.rejected == 1

@@ -1,0 +1,167 @@
+"""The Zenoh team bus on loopback: plain TCP, TLS with a throwaway certificate, user/password, validation."""
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rhlf.runtime.messages import Message, posture_body
+
+zenoh = pytest.importorskip("zenoh", reason="the Zenoh bus needs the 'team' extra (pip install eclipse-zenoh)")
+
+from rhlf.runtime.zenoh_bus import ZenohBus, ZenohSettings  # noqa: E402
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _posture(seq: int) -> Message:
+    return Message("posture", "R1", seq, 0.1 * seq, posture_body("R1", 0.1 * seq, 1.0, 2.0, 0.0, 0.1, 0.0))
+
+
+def _exchange(pub: ZenohBus, sub: ZenohBus, timeout_s: float = 5.0) -> list[Message]:
+    """Publish postures until the subscriber has one (the subscription needs a moment to propagate)."""
+    got: list[Message] = []
+    arrived = threading.Event()
+
+    def on(msg):
+        got.append(msg)
+        arrived.set()
+
+    sub.subscribe("posture", on)
+    deadline = time.monotonic() + timeout_s
+    seq = 0
+    while not arrived.is_set() and time.monotonic() < deadline:
+        pub.publish(_posture(seq))
+        seq += 1
+        arrived.wait(0.05)
+    return got
+
+
+def _listening_on_all_interfaces(port: int) -> bool:
+    out = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout if shutil.which("ss") else ""
+    return any(f"*:{port}" in line or f"0.0.0.0:{port}" in line for line in out.splitlines())
+
+
+def test_tcp_loopback_delivery_and_validation():
+    port = _free_port()
+    server = ZenohBus(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)), prefix="rhlf/t1")
+    agent = ZenohBus(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)), prefix="rhlf/t1")
+    try:
+        got = _exchange(server, agent)
+        assert got and got[0].body["x"] == 1.0
+        assert not _listening_on_all_interfaces(port)
+        n = agent.stats.rejected
+        server.publish_raw("posture", "R1", b"\x00garbage")
+        server.publish_raw("posture", "R1", b'{"v": 99}')
+        deadline = time.monotonic() + 5
+        while agent.stats.rejected < n + 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert agent.stats.rejected == n + 2
+        assert any("unknown message version 99" in r for r in agent.stats.reasons)
+    finally:
+        agent.close()
+        server.close()
+
+
+def _throwaway_ca_and_cert(folder: Path) -> dict[str, str]:
+    """A CA and a localhost/127.0.0.1 server certificate signed by it, made with the cryptography package or
+    the openssl program (skips the test with the reason when neither exists)."""
+    try:
+        return _certs_with_cryptography(folder)
+    except ImportError:
+        pass
+    if shutil.which("openssl") is None:
+        pytest.skip("neither the 'cryptography' package nor the 'openssl' program is available to make a test "
+                    "certificate")
+    ca_key, ca, key, csr, crt, ext = (str(folder / n) for n in ("ca.key", "ca.pem", "srv.key", "srv.csr", "srv.pem",
+                                                                  "ext.cnf"))
+    Path(ext).write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run = lambda *a: subprocess.run(["openssl", *a], check=True, capture_output=True)  # noqa: E731
+    run("req", "-x509", *ec, "-keyout", ca_key, "-out", ca, "-days", "1", "-subj", "/CN=rhlf throwaway CA")
+    run("req", *ec, "-keyout", key, "-out", csr, "-subj", "/CN=localhost")
+    run("x509", "-req", "-in", csr, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial", "-out", crt, "-days", "1",
+        "-extfile", ext)
+    return {"ca": ca, "cert": crt, "key": key}
+
+
+def _certs_with_cryptography(folder: Path) -> dict[str, str]:
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "rhlf throwaway CA")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(now)
+          .not_valid_after(now + datetime.timedelta(days=1))
+          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True).sign(ca_key, hashes.SHA256()))
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")]))
+            .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
+                                                        x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                           critical=False).sign(ca_key, hashes.SHA256()))
+    paths = {"ca": folder / "ca.pem", "cert": folder / "srv.pem", "key": folder / "srv.key"}
+    paths["ca"].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    paths["cert"].write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    paths["key"].write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                               serialization.NoEncryption()))
+    return {k: str(v) for k, v in paths.items()}
+
+
+def test_tls_and_password_on_loopback(tmp_path):
+    certs = _throwaway_ca_and_cert(tmp_path)
+    creds = tmp_path / "credentials.txt"
+    creds.write_text("server:server-pw\nagent-r2:r2-pw\n")
+    port = _free_port()
+    endpoint = f"tls/localhost:{port}"
+    server = ZenohBus(ZenohSettings(listen=(endpoint,), tls_root_ca=certs["ca"], tls_certificate=certs["cert"],
+                                    tls_private_key=certs["key"], user="server", password="server-pw",
+                                    dictionary_file=str(creds)), prefix="rhlf/tls")
+    good = ZenohBus(ZenohSettings(connect=(endpoint,), tls_root_ca=certs["ca"], user="agent-r2", password="r2-pw"),
+                    prefix="rhlf/tls")
+    bad = ZenohBus(ZenohSettings(connect=(endpoint,), tls_root_ca=certs["ca"], user="agent-r2", password="guess"),
+                   prefix="rhlf/tls")
+    try:
+        assert _exchange(server, good), "an authenticated TLS peer must receive the team's messages"
+        # the good peer's exchange took a few rounds; the impostor had the same time and more to connect
+        assert _exchange(server, bad, timeout_s=1.5) == [], "a peer with a wrong password must see nothing"
+        assert bad.peers() == 0
+    finally:
+        for b in (bad, good, server):
+            b.close()
+
+
+def test_tls_without_the_ca_is_refused(tmp_path):
+    certs = _throwaway_ca_and_cert(tmp_path)
+    port = _free_port()
+    endpoint = f"tls/localhost:{port}"
+    server = ZenohBus(ZenohSettings(listen=(endpoint,), tls_certificate=certs["cert"], tls_private_key=certs["key"],
+                                    tls_root_ca=certs["ca"]), prefix="rhlf/tls2")
+    stranger = None
+    try:
+        try:
+            stranger = ZenohBus(ZenohSettings(connect=(endpoint,)), prefix="rhlf/tls2")
+        except Exception:  # noqa: BLE001 - refusing at open time is as good as refusing later
+            return
+        assert _exchange(server, stranger, timeout_s=1.5) == []
+    finally:
+        if stranger is not None:
+            stranger.close()
+        server.close()
