@@ -1,0 +1,350 @@
+"""The transport: opening ports and URLs with pyserial, baud changes, and byte-level capture.
+
+:func:`open_link` opens anything :func:`serial.serial_for_url` can: a device path (``/dev/ttyUSB0``,
+``/dev/pts/7``), ``socket://127.0.0.1:8101`` (the emulator, MobileSim, AMRISim), ``loop://`` in tests,
+or any URL scheme a package registered with pyserial (the emulator's in-process ``emu://NAME``).
+The code above this layer never knows which transport it has.
+
+A capture (:class:`CaptureWriter`) records every byte in both directions with its timestamp, plus
+link events (open, baud change, close) and client markers, as a line-oriented text file that is easy
+to attach to a bug report and to read back with :func:`read_capture`::
+
+    # aria-link capture 1
+    0.000000 open socket://127.0.0.1:8101 9600
+    0.001200 > fafb03000000
+    0.004100 < fafb03000000
+    0.512000 baud 38400
+    0.900000 mark track p3dx-sh
+    1.200000 close
+
+``>`` is host to robot (transmitted), ``<`` robot to host (received), timestamps are seconds of the
+clock the link was given.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Iterator
+
+import serial
+
+from .clock import Clock, RealClock
+
+log = logging.getLogger(__name__)
+
+#: Serial rates an ARCOS host port can run at (HOSTBAUD 0..4).
+SERIAL_RATES = (9600, 19200, 38400, 57600, 115200)
+#: Default real-time read timeout of a link (s): how long :meth:`Link.read` blocks with no data.
+DEFAULT_READ_TIMEOUT = 0.02
+
+CAPTURE_MAGIC = "# aria-link capture 1"
+RX = "<"
+TX = ">"
+_KINDS = {RX: "rx", TX: "tx", "open": "open", "baud": "baud", "close": "close", "mark": "mark"}
+
+
+class LinkError(OSError):
+    """The port could not be opened, or failed (vanished, disconnected) while in use."""
+
+
+class CaptureFormatError(ValueError):
+    """A capture file that cannot be read; the message names the file and line."""
+
+
+# ------------------------------------------------------------------------------------------------
+# capture
+# ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class CaptureRecord:
+    """One line of a capture.
+
+    ``kind`` is ``"rx"`` (bytes from the robot), ``"tx"`` (bytes to the robot), ``"open"``,
+    ``"baud"``, ``"close"`` or ``"mark"`` (a client marker); ``t`` is the time (s); ``data`` the bytes
+    of rx/tx records; ``info`` the text of the others (URL and baud, new baud, marker text).
+    """
+
+    t: float
+    kind: str
+    data: bytes = b""
+    info: str = ""
+
+
+class CaptureWriter:
+    """Appends capture records to a text file; thread-safe, flushed after every record.
+
+    Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | Path, *, comment: str | None = None) -> None:
+        self.path = Path(path)
+        try:
+            self._file: IO[str] | None = open(self.path, "w", encoding="ascii")
+        except OSError as exc:
+            raise LinkError(f"cannot create capture file {self.path}: {exc.strerror or exc}") from exc
+        self._lock = threading.Lock()
+        self.records = 0
+        self._file.write(CAPTURE_MAGIC + "\n")
+        if comment:
+            for line in comment.splitlines():
+                self._file.write(f"# {line}\n")
+        self._file.flush()
+
+    def _write(self, line: str) -> None:
+        with self._lock:
+            f = self._file
+            if f is None:
+                return
+            f.write(line)
+            f.flush()
+            self.records += 1
+
+    def rx(self, t: float, data: bytes) -> None:
+        """Record bytes received from the robot at time ``t`` (s)."""
+        if data:
+            self._write(f"{t:.6f} < {data.hex()}\n")
+
+    def tx(self, t: float, data: bytes) -> None:
+        """Record bytes sent to the robot at time ``t`` (s)."""
+        if data:
+            self._write(f"{t:.6f} > {data.hex()}\n")
+
+    def event(self, t: float, kind: str, info: str = "") -> None:
+        """Record a link event (``open``, ``baud``, ``close``) or a ``mark``; ``info`` is one line of text."""
+        if kind not in ("open", "baud", "close", "mark"):
+            raise ValueError(f"capture event kind {kind!r} is not open, baud, close or mark")
+        text = " ".join(info.split())
+        self._write(f"{t:.6f} {kind} {text}\n" if text else f"{t:.6f} {kind}\n")
+
+    def mark(self, t: float, text: str) -> None:
+        """Record a client marker (e.g. ``track p3dx-sh``)."""
+        self.event(t, "mark", text)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._file is not None:
+                self._file.close()
+                self._file = None
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def __enter__(self) -> "CaptureWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def iter_capture(path: str | Path) -> Iterator[CaptureRecord]:
+    """Read a capture file record by record (see the module docstring for the format).
+
+    Raises CaptureFormatError naming the file and line for anything it cannot read.
+    """
+    path = Path(path)
+    try:
+        f = open(path, encoding="ascii")
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read capture {path}: {exc.strerror or exc}") from exc
+    with f:
+        first = f.readline().rstrip("\n")
+        if first != CAPTURE_MAGIC:
+            raise CaptureFormatError(f"{path}:1: not an aria-link capture (first line {first[:40]!r})")
+        for lineno, line in enumerate(f, start=2):
+            line = line.strip()
+            if not line or line.startswith("#"):
+                continue
+            parts = line.split(None, 2)
+            if len(parts) < 2:
+                raise CaptureFormatError(f"{path}:{lineno}: expected 'TIME KIND ...', got {line[:60]!r}")
+            try:
+                t = float(parts[0])
+            except ValueError:
+                raise CaptureFormatError(f"{path}:{lineno}: time {parts[0]!r} is not a number") from None
+            kind = _KINDS.get(parts[1])
+            if kind is None:
+                raise CaptureFormatError(f"{path}:{lineno}: unknown record kind {parts[1]!r}")
+            rest = parts[2] if len(parts) > 2 else ""
+            if kind in ("rx", "tx"):
+                try:
+                    data = bytes.fromhex(rest)
+                except ValueError:
+                    raise CaptureFormatError(f"{path}:{lineno}: {kind} bytes are not hex") from None
+                yield CaptureRecord(t, kind, data)
+            else:
+                yield CaptureRecord(t, kind, info=rest)
+
+
+def read_capture(path: str | Path) -> list[CaptureRecord]:
+    """All records of a capture file, in order."""
+    return list(iter_capture(path))
+
+
+# ------------------------------------------------------------------------------------------------
+# link
+# ------------------------------------------------------------------------------------------------
+
+def _supports_baud(url: str) -> bool:
+    # a TCP stream has no line rate; everything else pyserial opens is (or emulates) a serial port
+    return not url.lower().startswith("socket://")
+
+
+class Link:
+    """An open byte stream to a robot: read with timestamps, write, change baud, capture.
+
+    Reads and writes may come from different threads; writes are serialised by a lock.
+    Any port failure surfaces as :class:`LinkError`.
+    """
+
+    def __init__(self, port: serial.SerialBase, url: str, *, clock: Clock | None = None,
+                 capture: CaptureWriter | None = None) -> None:
+        self._port = port
+        self.url = url
+        self.clock: Clock = clock if clock is not None else RealClock()
+        self.capture = capture
+        self.supports_baud = _supports_baud(url)
+        self._write_lock = threading.Lock()
+        self._closed = False
+        self.bytes_in = 0
+        self.bytes_out = 0
+        if capture is not None:
+            capture.event(self.clock.now(), "open", f"{url} {self.baud}")
+
+    @property
+    def baud(self) -> int:
+        """The port's current line rate (baud); meaningless but harmless on TCP and pseudo-terminals."""
+        return int(self._port.baudrate)
+
+    @property
+    def is_open(self) -> bool:
+        return not self._closed and bool(self._port.is_open)
+
+    @property
+    def port(self) -> serial.SerialBase:
+        """The underlying pyserial object (for diagnostics; do not read from it directly)."""
+        return self._port
+
+    def read(self) -> tuple[float, bytes]:
+        """Wait up to the read timeout for bytes; return ``(t, data)`` with everything available.
+
+        ``t`` (s, the link's clock) is taken once when the bytes are in hand and is the time recorded
+        in the capture. ``data`` is empty on timeout. Raises LinkError if the port failed.
+        """
+        port = self._port
+        try:
+            data = port.read(1)
+            if data:
+                n = port.in_waiting
+                while n:
+                    data += port.read(n)
+                    if len(data) >= 4096:
+                        break
+                    n = port.in_waiting
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            # TypeError/AttributeError: pyserial's posix port after a concurrent close
+            raise LinkError(f"{self.url}: read failed: {exc}") from exc
+        t = self.clock.now()
+        if data:
+            self.bytes_in += len(data)
+            if self.capture is not None:
+                self.capture.rx(t, data)
+        return t, data
+
+    def write(self, data: bytes) -> float:
+        """Send bytes; return the clock time (s) at which the write completed. Raises LinkError."""
+        with self._write_lock:
+            if self._closed:
+                raise LinkError(f"{self.url}: write on a closed link")
+            try:
+                self._port.write(data)
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                raise LinkError(f"{self.url}: write failed: {exc}") from exc
+            t = self.clock.now()
+            self.bytes_out += len(data)
+            if self.capture is not None:
+                self.capture.tx(t, data)
+            return t
+
+    def drain_output(self) -> None:
+        """Block until every written byte has left the port (needed before a baud change)."""
+        with self._write_lock:
+            try:
+                self._port.flush()
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                raise LinkError(f"{self.url}: flush failed: {exc}") from exc
+
+    def discard_input(self) -> None:
+        """Throw away bytes waiting in the receive buffer (not captured)."""
+        try:
+            self._port.reset_input_buffer()
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            raise LinkError(f"{self.url}: input flush failed: {exc}") from exc
+
+    def set_baud(self, baud: int) -> None:
+        """Change the port's line rate (one of :data:`SERIAL_RATES`). Raises ValueError or LinkError."""
+        if baud not in SERIAL_RATES:
+            raise ValueError(f"baud rate {baud!r} is not one of {SERIAL_RATES}")
+        if baud == self.baud:
+            return
+        try:
+            self._port.baudrate = baud
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"{self.url}: cannot set {baud} baud: {exc}") from exc
+        if self.capture is not None:
+            self.capture.event(self.clock.now(), "baud", str(baud))
+        log.debug("%s: now at %d baud", self.url, baud)
+
+    def close(self) -> None:
+        """Close the port (idempotent). The capture, if any, records the close but stays open."""
+        if self._closed:
+            return
+        with self._write_lock:
+            self._closed = True
+        try:
+            self._port.close()
+        except (serial.SerialException, OSError) as exc:  # a vanished device may fail to close
+            log.debug("%s: close failed: %s", self.url, exc)
+        if self.capture is not None:
+            self.capture.event(self.clock.now(), "close")
+
+    def __enter__(self) -> "Link":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Link({self.url!r}, {self.baud} baud{'' if self.is_open else ', closed'})"
+
+
+def open_link(url: str, baud: int = 9600, *, clock: Clock | None = None, capture: CaptureWriter | None = None,
+              read_timeout: float = DEFAULT_READ_TIMEOUT) -> Link:
+    """Open a port or URL as a :class:`Link`: 8N1, no flow control, ``baud`` (ignored on TCP).
+
+    ``read_timeout`` (real seconds) bounds how long one :meth:`Link.read` blocks. Raises ValueError
+    for a bad URL or baud rate, LinkError if the port cannot be opened (naming it and the reason).
+    """
+    if not isinstance(url, str) or not url.strip():
+        raise ValueError(f"port URL must be a non-empty string, got {url!r}")
+    if baud not in SERIAL_RATES:
+        raise ValueError(f"baud rate {baud!r} is not one of {SERIAL_RATES}")
+    if not read_timeout > 0:
+        raise ValueError(f"read_timeout must be positive, got {read_timeout!r} s")
+    url = url.strip()
+    try:
+        port = serial.serial_for_url(url, baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
+                                     stopbits=serial.STOPBITS_ONE, xonxoff=False, rtscts=False,
+                                     timeout=read_timeout, write_timeout=2.0, do_not_open=True)
+        port.open()
+    except ValueError as exc:
+        raise ValueError(f"cannot open {url!r}: {exc}") from exc
+    except (serial.SerialException, OSError) as exc:
+        hint = ""
+        text = str(exc)
+        if "Permission denied" in text or "Errno 13" in text:
+            hint = " (is your user in the 'dialout' group? see hardware.md)"
+        raise LinkError(f"cannot open {url}: {exc}{hint}") from exc
+    return Link(port, url, clock=clock, capture=capture)
