@@ -1,0 +1,500 @@
+"""Lab configuration for ``rhlf run CONFIG.toml``: loading and validation before anything moves.
+
+A configuration names the robots and their ports (real devices or emulated), the scenario (formation
+schedule, leader trajectory, initial poses for emulated robots), the gain mode, the camera source, the team
+bus and its security, and the safety limits. :func:`load_lab_config` parses the TOML and
+:func:`lab_config_from_dict` validates every field; a problem raises :class:`ConfigError` whose message
+starts with the dotted name of the field (``robots.R2.port: ...``). Nothing is opened while validating
+except reading the files the configuration names (scenario, leader trajectory, TLS files must exist).
+
+The format, with every key (units in the names or comments; see ``examples/*.toml``)::
+
+    [team]
+    name = "lab"                 # bus prefix rhlf/<name>
+    server_id = "server"         # the only sender agents accept formation changes and commands from
+    stale_after_s = 0.5          # a follower holds when a leader's posture is older than this
+    lost_after_s = 2.0           # a robot silent this long is reported lost
+    clock = "real"               # "real", or "virtual" (emulated robots only: faster than real time)
+    duration_s = 180.0           # optional; default the scenario's
+    log_dir = "runs/today"       # optional; CSV logs, summary.json, figures
+
+    [scenario]
+    file = "switch"              # built-in scenario name or a scenario TOML path (formations, schedule, leader)
+    gains = "paper"              # constant | paper | fast
+    bearing = "leader"           # optional: leader | world (default: the scenario's)
+
+    [leader]
+    source = "program"           # program (the scenario's), file (CSV t,v,w), teleop (commands from the server)
+    file = "path.csv"            # for source = "file": columns t_s, v_mps, w_radps
+
+    [camera]
+    source = "emulated"          # emulated | udp | none
+    udp_host = "127.0.0.1"       # for udp: where the image workstation's fixes arrive
+    udp_port = 47810
+    latency_s = 0.2              # emulated only
+    noise_std_m = 0.01
+    frame_rate_hz = 5.0
+    seed = 1
+
+    [bus]
+    backend = "zenoh"            # zenoh | inprocess (everything in one process)
+    listen = ["tcp/127.0.0.1:7447"]   # endpoints the *server* listens on
+    connect = ["tcp/127.0.0.1:7447"]  # endpoints the *agents* connect to
+    tls_root_ca = "..."  tls_certificate = "..."  tls_private_key = "..."
+    user = "..."  password = "..."  dictionary_file = "..."   # user/password authentication
+    team_key_file = "..."        # optional: sign every message with this shared key
+
+    [robots.R2]                  # one table per robot of the scenario
+    port = "/dev/ttyUSB0"        # a device, socket://host:port, or emu://R2 for the built-in emulator
+    profile = "p3dx-sh"          # optional: override the profile the robot reports
+    baud = 9600                  # optional
+
+    [emulator]                   # only when some port is emu://
+    seed = 1
+    faults = { R3 = "corrupt=0.01" }   # optional per-robot fault spec, passed to the emulator
+"""
+from __future__ import annotations
+
+import ipaddress
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from rhlf.formation import FormationError
+from rhlf.gains import GAIN_MODES
+from rhlf.geometry import BearingFrame
+from rhlf.leader import LeaderProgram, Segment
+from rhlf.scenario import Scenario, load_scenario
+
+from .zenoh_bus import ZenohSettings
+
+
+class ConfigError(ValueError):
+    """An invalid lab configuration; the message starts with the dotted field name."""
+
+    def __init__(self, field_name: str, problem: str) -> None:
+        super().__init__(f"{field_name}: {problem}")
+        self.field = field_name
+
+
+LEADER_SOURCES = ("program", "file", "teleop")
+CAMERA_SOURCES = ("emulated", "udp", "none")
+BUS_BACKENDS = ("zenoh", "inprocess")
+CLOCKS = ("real", "virtual")
+_ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
+_PORT_PREFIXES = ("/dev/", "socket://", "rfc2217://", "emu://", "loop://", "spy://", "COM")
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """One robot: its name, port URL, optional profile override and baud rate."""
+
+    name: str
+    port: str
+    profile: str | None = None
+    baud: int = 9600
+    host: str | None = None
+    """The machine the robot's agent runs on (documentation; ports need only be unique per host)."""
+
+    @property
+    def emulated(self) -> bool:
+        """True for the built-in emulator's in-process ports (``emu://NAME``)."""
+        return self.port.startswith("emu://")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera source and, for the emulated camera, its behaviour (s, m, Hz)."""
+
+    source: str = "emulated"
+    udp_host: str = "127.0.0.1"
+    udp_port: int = 47810
+    latency_s: float = 0.2
+    noise_std_m: float = 0.01
+    noise_std_rad: float = math.radians(1.0)
+    frame_rate_hz: float = 5.0
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Team-bus backend, the server's and the agents' Zenoh settings, and an optional team key."""
+
+    backend: str = "inprocess"
+    server: ZenohSettings = field(default_factory=ZenohSettings)
+    agent: ZenohSettings = field(default_factory=ZenohSettings)
+    team_key: bytes | None = None
+
+
+@dataclass(frozen=True)
+class LabConfig:
+    """A validated lab configuration (see the module docstring)."""
+
+    name: str
+    server_id: str
+    scenario: Scenario
+    gains: str
+    bearing: BearingFrame
+    robots: Mapping[str, RobotConfig]
+    leader_source: str
+    leader_program: LeaderProgram
+    camera: CameraConfig
+    bus: BusConfig
+    stale_after_s: float = 0.5
+    lost_after_s: float = 2.0
+    clock: str = "real"
+    duration_s: float = 60.0
+    log_dir: str | None = None
+    emulator_seed: int = 1
+    emulator_faults: Mapping[str, str] = field(default_factory=dict)
+    source: str = ""
+    """Where the configuration came from (file path), for messages."""
+
+    @property
+    def prefix(self) -> str:
+        """The team bus key prefix."""
+        return f"rhlf/{self.name}"
+
+    @property
+    def emulated(self) -> bool:
+        """True when every robot is on the built-in emulator."""
+        return all(r.emulated for r in self.robots.values())
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+def _table(d: Mapping, key: str, where: str, required: bool = False) -> Mapping:
+    if key not in d:
+        if required:
+            raise ConfigError(f"{where}{key}", "missing table")
+        return {}
+    v = d[key]
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{where}{key}", f"must be a table, got {type(v).__name__}")
+    return v
+
+
+def _unknown(d: Mapping, allowed: set[str], where: str) -> None:
+    for k in d:
+        if k not in allowed:
+            raise ConfigError(f"{where}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _str(d: Mapping, key: str, where: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+    if key not in d:
+        if default is None:
+            raise ConfigError(f"{where}{key}", "missing")
+        return default
+    v = d[key]
+    if not isinstance(v, str) or not v:
+        raise ConfigError(f"{where}{key}", f"must be a non-empty string, got {v!r}")
+    if choices is not None and v not in choices:
+        raise ConfigError(f"{where}{key}", f"must be one of {', '.join(choices)}; got {v!r}")
+    return v
+
+
+def _num(d: Mapping, key: str, where: str, default: float, lo: float | None = None, positive: bool = False) -> float:
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{where}{key}", f"must be a finite number, got {v!r}")
+    if positive and not v > 0:
+        raise ConfigError(f"{where}{key}", f"must be > 0, got {v!r}")
+    if lo is not None and v < lo:
+        raise ConfigError(f"{where}{key}", f"must be >= {lo}, got {v!r}")
+    return float(v)
+
+
+def _int(d: Mapping, key: str, where: str, default: int, lo: int = 0, hi: int | None = None) -> int:
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+        raise ConfigError(f"{where}{key}", f"must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+    return v
+
+
+def _file(d: Mapping, key: str, where: str, base: Path, required: bool = False) -> str | None:
+    if key not in d:
+        if required:
+            raise ConfigError(f"{where}{key}", "missing")
+        return None
+    v = d[key]
+    if not isinstance(v, str) or not v:
+        raise ConfigError(f"{where}{key}", f"must be a file path, got {v!r}")
+    p = Path(v).expanduser()
+    if not p.is_absolute():
+        p = base / p
+    if not p.is_file():
+        raise ConfigError(f"{where}{key}", f"no such file: {p}")
+    return str(p)
+
+
+def _endpoints(d: Mapping, key: str, where: str) -> tuple[str, ...]:
+    v = d.get(key, [])
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list):
+        raise ConfigError(f"{where}{key}", "must be a list of endpoints such as \"tcp/127.0.0.1:7447\"")
+    out = []
+    for i, e in enumerate(v):
+        m = _ENDPOINT.match(e) if isinstance(e, str) else None
+        if m is None or not 0 < int(m.group(3)) < 65536:
+            raise ConfigError(f"{where}{key}[{i}]", f"not a Zenoh endpoint proto/host:port (tcp, tls, udp, quic): {e!r}")
+        out.append(e)
+    return tuple(out)
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """True for an endpoint on 127.0.0.0/8, ::1 or localhost."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None:
+        return False
+    host = m.group(2).strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+# ------------------------------------------------------------------------------------------ sections
+
+def _bus(d: Mapping, base: Path) -> BusConfig:
+    w = "bus."
+    _unknown(d, {"backend", "mode", "listen", "connect", "tls_root_ca", "tls_certificate", "tls_private_key",
+                 "tls_client_auth", "user", "password", "dictionary_file", "team_key_file",
+                 "allow_plaintext_network"}, w)
+    backend = _str(d, "backend", w, "inprocess", BUS_BACKENDS)
+    listen = _endpoints(d, "listen", w)
+    connect = _endpoints(d, "connect", w)
+    tls = dict(tls_root_ca=_file(d, "tls_root_ca", w, base), tls_certificate=_file(d, "tls_certificate", w, base),
+               tls_private_key=_file(d, "tls_private_key", w, base))
+    client_auth = d.get("tls_client_auth", False)
+    if not isinstance(client_auth, bool):
+        raise ConfigError(f"{w}tls_client_auth", "must be true or false")
+    if any(e.startswith(("tls/", "quic/")) for e in listen) and not (tls["tls_certificate"] and tls["tls_private_key"]):
+        raise ConfigError(f"{w}tls_certificate", "a tls/ or quic/ listen endpoint needs tls_certificate and "
+                                                 "tls_private_key")
+    if any(e.startswith(("tls/", "quic/")) for e in connect) and not tls["tls_root_ca"]:
+        raise ConfigError(f"{w}tls_root_ca", "a tls/ or quic/ connect endpoint needs tls_root_ca to check the "
+                                             "server's certificate")
+    user = d.get("user")
+    password = d.get("password")
+    if (user is None) != (password is None):
+        raise ConfigError(f"{w}{'password' if user is not None else 'user'}", "user and password go together")
+    for k, v in (("user", user), ("password", password)):
+        if v is not None and (not isinstance(v, str) or not v):
+            raise ConfigError(f"{w}{k}", "must be a non-empty string")
+    dictionary = _file(d, "dictionary_file", w, base)
+    plaintext_ok = d.get("allow_plaintext_network", False)
+    if not isinstance(plaintext_ok, bool):
+        raise ConfigError(f"{w}allow_plaintext_network", "must be true or false")
+    for i, e in enumerate(listen):
+        if not is_loopback_endpoint(e) and e.startswith(("tcp/", "udp/")) and not plaintext_ok:
+            raise ConfigError(f"{w}listen[{i}]", f"{e} listens beyond this machine without TLS; use a tls/ endpoint "
+                                                 "or set bus.allow_plaintext_network = true")
+    key = None
+    key_file = _file(d, "team_key_file", w, base)
+    if key_file is not None:
+        key = Path(key_file).read_bytes().strip()
+        if len(key) < 16:
+            raise ConfigError(f"{w}team_key_file", "the team key must have at least 16 bytes")
+    if backend == "zenoh" and not listen and not connect:
+        listen = connect = ("tcp/127.0.0.1:7447",)
+    common = dict(tls_client_auth=client_auth, user=user, password=password, **tls)
+    server = ZenohSettings(mode=_str(d, "mode", w, "peer", ("peer", "client", "router")), listen=listen,
+                           connect=(), dictionary_file=dictionary, **common)
+    agent = ZenohSettings(mode=_str(d, "mode", w, "peer", ("peer", "client", "router")), listen=(),
+                          connect=connect or listen, **common)
+    return BusConfig(backend, server, agent, key)
+
+
+def _camera(d: Mapping) -> CameraConfig:
+    w = "camera."
+    _unknown(d, {"source", "udp_host", "udp_port", "latency_s", "noise_std_m", "noise_std_rad", "frame_rate_hz",
+                 "seed"}, w)
+    host = _str(d, "udp_host", w, "127.0.0.1")
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if host != "localhost":
+            raise ConfigError(f"{w}udp_host", f"must be an IP address, got {host!r}") from None
+    return CameraConfig(source=_str(d, "source", w, "emulated", CAMERA_SOURCES), udp_host=host,
+                        udp_port=_int(d, "udp_port", w, 47810, 1, 65535),
+                        latency_s=_num(d, "latency_s", w, 0.2, lo=0.0),
+                        noise_std_m=_num(d, "noise_std_m", w, 0.01, lo=0.0),
+                        noise_std_rad=_num(d, "noise_std_rad", w, math.radians(1.0), lo=0.0),
+                        frame_rate_hz=_num(d, "frame_rate_hz", w, 5.0, positive=True),
+                        seed=_int(d, "seed", w, 1))
+
+
+def _leader(d: Mapping, scenario: Scenario, base: Path) -> tuple[str, LeaderProgram]:
+    w = "leader."
+    _unknown(d, {"source", "file"}, w)
+    source = _str(d, "source", w, "program", LEADER_SOURCES)
+    if source == "program":
+        return source, scenario.leader
+    if source == "teleop":
+        return source, LeaderProgram(())
+    path = _file(d, "file", w, base, required=True)
+    return source, read_leader_file(path)
+
+
+def read_leader_file(path: str | Path) -> LeaderProgram:
+    """A leader trajectory from a CSV file of ``t_s, v_mps, w_radps`` rows (a header line is allowed); each row
+    holds from its time to the next row's; the last row ends the program."""
+    rows = []
+    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            if not rows and n == 1:
+                continue  # header
+            raise ConfigError("leader.file", f"{path} line {n}: not three numbers t_s, v_mps, w_radps: {line!r}")
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise ConfigError("leader.file", f"{path} line {n}: need three finite numbers t_s, v_mps, w_radps")
+        if rows and vals[0] <= rows[-1][0]:
+            raise ConfigError("leader.file", f"{path} line {n}: times must increase")
+        rows.append(vals)
+    if len(rows) < 2:
+        raise ConfigError("leader.file", f"{path}: needs at least two rows (the last one ends the program)")
+    segs = tuple(Segment(a[0], b[0], a[1], a[2]) for a, b in zip(rows, rows[1:]))
+    return LeaderProgram(segs)
+
+
+def _robots(d: Mapping, scenario: Scenario) -> dict[str, RobotConfig]:
+    out: dict[str, RobotConfig] = {}
+    ports: dict[tuple[str | None, str], str] = {}
+    for name, table in d.items():
+        w = f"robots.{name}."
+        if name not in scenario.robots:
+            raise ConfigError(f"robots.{name}", f"not a robot of scenario {scenario.name!r} "
+                                                f"(robots: {', '.join(scenario.robots)})")
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"robots.{name}", "must be a table with at least port = \"...\"")
+        _unknown(table, {"port", "profile", "baud", "host"}, w)
+        port = _str(table, "port", w)
+        if not port.startswith(_PORT_PREFIXES):
+            raise ConfigError(f"{w}port", f"not a port pyserial can open: {port!r} (a /dev/... device, "
+                                          "socket://host:port, or emu://NAME)")
+        host = table.get("host")
+        if host is not None and (not isinstance(host, str) or not host):
+            raise ConfigError(f"{w}host", "must be a host name")
+        if (host, port) in ports:
+            raise ConfigError(f"{w}port", f"{port} is already the port of {ports[host, port]}"
+                                          + (f" on {host}" if host else " (give each robot's host if they differ)"))
+        ports[host, port] = name
+        profile = table.get("profile")
+        if profile is not None:
+            from aria_link.profiles import BUILTIN_NAMES
+            if not isinstance(profile, str) or not (profile in BUILTIN_NAMES or Path(profile).is_file()):
+                raise ConfigError(f"{w}profile", f"must be one of {', '.join(BUILTIN_NAMES)} or a .p file, "
+                                                 f"got {profile!r}")
+        baud = _int(table, "baud", w, 9600, 1)
+        from aria_link.link import SERIAL_RATES
+        if baud not in SERIAL_RATES:
+            raise ConfigError(f"{w}baud", f"must be one of {SERIAL_RATES}, got {baud}")
+        out[name] = RobotConfig(name, port, profile, baud, host)
+    missing = [r for r in scenario.robots if r not in out]
+    if missing:
+        raise ConfigError(f"robots.{missing[0]}", f"scenario {scenario.name!r} needs robot {missing[0]} but the "
+                                                  f"configuration gives no port for it")
+    return out
+
+
+# ------------------------------------------------------------------------------------------ entry points
+
+def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", source: str = "") -> LabConfig:
+    """Validate a parsed configuration; relative file paths are taken from ``base_dir``."""
+    base = Path(base_dir)
+    _unknown(d, {"team", "scenario", "leader", "camera", "bus", "robots", "emulator"}, "")
+    team = _table(d, "team", "")
+    _unknown(team, {"name", "server_id", "stale_after_s", "lost_after_s", "clock", "duration_s", "log_dir"}, "team.")
+    name = _str(team, "name", "team.", "lab")
+    server_id = _str(team, "server_id", "team.", "server")
+    for k, v in (("name", name), ("server_id", server_id)):
+        if not _ID.match(v):
+            raise ConfigError(f"team.{k}", f"must be 1-64 characters [A-Za-z0-9_.-], got {v!r}")
+    sc = _table(d, "scenario", "", required=True)
+    _unknown(sc, {"file", "gains", "bearing"}, "scenario.")
+    ref = _str(sc, "file", "scenario.")
+    path = Path(ref).expanduser()
+    if path.suffix == ".toml" and not path.is_absolute():
+        path = base / path
+    try:
+        scenario = load_scenario(path if path.suffix == ".toml" else ref)
+    except FileNotFoundError as exc:
+        raise ConfigError("scenario.file", str(exc)) from None
+    except (FormationError, ValueError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError("scenario.file", f"invalid scenario {ref}: {exc}") from None
+    if server_id in scenario.robots:
+        raise ConfigError("team.server_id", f"{server_id!r} is also a robot name")
+    gains = _str(sc, "gains", "scenario.", "paper", GAIN_MODES)
+    bearing = BearingFrame(_str(sc, "bearing", "scenario.", scenario.bearing.value, tuple(b.value for b in BearingFrame)))
+    stale = _num(team, "stale_after_s", "team.", 0.5, positive=True)
+    lost = _num(team, "lost_after_s", "team.", 2.0, positive=True)
+    if lost <= stale:
+        raise ConfigError("team.lost_after_s", f"must be longer than stale_after_s ({stale} s)")
+    if stale < scenario.dt:
+        raise ConfigError("team.stale_after_s", f"must be at least one sampling period ({scenario.dt} s)")
+    robots = _robots(_table(d, "robots", "", required=True), scenario)
+    clock = _str(team, "clock", "team.", "real", CLOCKS)
+    if clock == "virtual" and not all(r.emulated for r in robots.values()):
+        real = next(r.name for r in robots.values() if not r.emulated)
+        raise ConfigError("team.clock", f"virtual time needs every robot emulated (emu://), but {real} is on "
+                                        f"{robots[real].port}")
+    leader_source, program = _leader(_table(d, "leader", ""), scenario, base)
+    camera = _camera(_table(d, "camera", ""))
+    if camera.source == "emulated" and not all(r.emulated for r in robots.values()):
+        raise ConfigError("camera.source", "the emulated camera sees only emulated robots; use udp with real ones")
+    bus = _bus(_table(d, "bus", ""), base)
+    emu = _table(d, "emulator", "")
+    _unknown(emu, {"seed", "faults"}, "emulator.")
+    faults = _table(emu, "faults", "emulator.")
+    for rname, spec in faults.items():
+        if rname not in robots:
+            raise ConfigError(f"emulator.faults.{rname}", "not a robot of this configuration")
+        if not isinstance(spec, str):
+            raise ConfigError(f"emulator.faults.{rname}", "must be a fault spec string such as \"corrupt=0.01\"")
+    if emu and not any(r.emulated for r in robots.values()):
+        raise ConfigError("emulator", "no robot is emulated (emu://), so this table has no effect; remove it")
+    duration = _num(team, "duration_s", "team.", scenario.duration, positive=True)
+    log_dir = team.get("log_dir")
+    if log_dir is not None and (not isinstance(log_dir, str) or not log_dir):
+        raise ConfigError("team.log_dir", "must be a folder path")
+    if log_dir is not None and not Path(log_dir).is_absolute():
+        log_dir = str(base / log_dir)
+    return LabConfig(name=name, server_id=server_id, scenario=scenario, gains=gains, bearing=bearing, robots=robots,
+                     leader_source=leader_source, leader_program=program, camera=camera, bus=bus,
+                     stale_after_s=stale, lost_after_s=lost, clock=clock, duration_s=duration, log_dir=log_dir,
+                     emulator_seed=_int(emu, "seed", "emulator.", 1), emulator_faults=dict(faults), source=source)
+
+
+def load_lab_config(path: str | Path) -> LabConfig:
+    """Read and validate a lab configuration TOML file (raises :class:`ConfigError`)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), f"not valid TOML: {exc}") from None
+    return lab_config_from_dict(d, p.parent, str(p))
