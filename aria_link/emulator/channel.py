@@ -1,0 +1,131 @@
+"""The byte path between a robot's firmware and its endpoint, through the link's fault injectors.
+
+``client -> endpoint -> Channel.from_client -> [up faults] -> robot``
+``robot -> Channel.to_client -> [down faults] -> endpoint -> client``
+
+The channel also runs the link's unplug schedule (the endpoint disappears and comes back) and
+counts what went through. All of it runs under the world's lock.
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Optional
+
+from .faults import ByteFaults, FaultSpec, _Windows, direction_rng
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .endpoints import Endpoint
+
+
+@dataclass
+class ChannelStats:
+    """Bytes and events of one link."""
+
+    bytes_up: int = 0  # from the client, after faults
+    bytes_down: int = 0  # to the client, after faults
+    bytes_down_lost: int = 0  # written while nobody listened or the port was unplugged
+    unplugs: int = 0
+    replugs: int = 0
+
+
+class Channel:
+    """One robot's link. ``deliver(data, now)`` hands client bytes to the robot; ``now()`` is the clock."""
+
+    def __init__(self, name: str, deliver: Callable[[bytes, float], None], now: Callable[[], float],
+                 faults: FaultSpec | None = None, seed: int = 0) -> None:
+        self.name = name
+        self._deliver = deliver
+        self._now = now
+        self.faults = faults or FaultSpec()
+        seed = self.faults.seed if self.faults.seed is not None else seed
+        t0 = now()
+        self.up = ByteFaults(self.faults.up, direction_rng(seed, name, "up"), t0) if self.faults.up.active else None
+        self.down = ByteFaults(self.faults.down, direction_rng(seed, name, "down"), t0) \
+            if self.faults.down.active else None
+        self._unplug = _Windows(self.faults.unplugs, t0, direction_rng(seed, name, "unplug")) \
+            if self.faults.unplugs else None
+        self.endpoint: Optional["Endpoint"] = None
+        self.plugged = True
+        self.stats = ChannelStats()
+
+    # ------------------------------------------------------------------ data
+    def from_client(self, data: bytes) -> None:
+        """Bytes the client wrote (called by the endpoint, with the world lock held)."""
+        if not self.plugged or not data:
+            return
+        now = self._now()
+        if self.up is not None:
+            data = self.up.push(data, now)
+            if data is None:
+                return
+        self.stats.bytes_up += len(data)
+        self._deliver(data, now)
+
+    def to_client(self, data: bytes) -> None:
+        """Bytes the robot sends."""
+        if self.down is not None:
+            data = self.down.push(data, self._now())
+            if data is None:
+                return
+        self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        ep = self.endpoint
+        if ep is None or not self.plugged or not ep.write(data):
+            self.stats.bytes_down_lost += len(data)
+        else:
+            self.stats.bytes_down += len(data)
+
+    # ------------------------------------------------------------------ time
+    def pump(self, now: float) -> None:
+        """Release held bytes and run the unplug schedule up to ``now`` (s)."""
+        if self._unplug is not None:
+            should_plug = not self._unplug.active(now)
+            if should_plug != self.plugged:
+                self.replug() if should_plug else self.unplug()
+        if self.up is not None:
+            for chunk in self.up.pop_due(now):
+                if self.plugged:
+                    self.stats.bytes_up += len(chunk)
+                    self._deliver(chunk, now)
+        if self.down is not None:
+            for chunk in self.down.pop_due(now):
+                self._write(chunk)
+
+    def next_due(self, now: float) -> float:
+        """When :meth:`pump` next has something to do (s, inf if never)."""
+        t = math.inf
+        if self.up is not None:
+            t = min(t, self.up.next_due(now))
+        if self.down is not None:
+            t = min(t, self.down.next_due(now))
+        if self._unplug is not None:
+            t = min(t, self._unplug.next_edge(now))
+        return t
+
+    # ------------------------------------------------------------------ unplug
+    def unplug(self) -> None:
+        """The port goes away: the endpoint closes its device/socket, bytes in flight are lost."""
+        if not self.plugged:
+            return
+        self.plugged = False
+        self.stats.unplugs += 1
+        for d in (self.up, self.down):
+            if d is not None:
+                d.clear()
+        if self.endpoint is not None:
+            self.endpoint.unplug()
+
+    def replug(self) -> None:
+        """The port comes back."""
+        if self.plugged:
+            return
+        self.plugged = True
+        self.stats.replugs += 1
+        if self.endpoint is not None:
+            self.endpoint.replug()
+
+
+__all__ = ["Channel", "ChannelStats"]

@@ -1,0 +1,238 @@
+"""The emulated world: robots (firmware + motion model + link), walls, one clock, one lock.
+
+>>> from aria_link.clock import VirtualClock
+>>> world = World(VirtualClock())
+>>> leader = world.add_robot("amigo-sh", name="leader", pose=(0.0, 0.0, 0.0))
+>>> world.advance(1.0)
+>>> world.true_poses()["leader"]
+(0.0, 0.0, 0.0)
+
+Time: every robot is integrated up to a time with :meth:`World.step_to`. With a
+:class:`~aria_link.clock.VirtualClock`, :meth:`World.advance` moves the clock forward event by event
+(SIPs, watchdog expiries, delayed bytes, unplug edges) and steps the world, so a harness runs as fast
+as it likes and reproducibly. With a real clock the :class:`~aria_link.emulator.runner.Emulator`'s
+thread steps the world. Bytes from a client are applied at the clock's current time, after the
+robot has been integrated up to it.
+
+Ground truth: :meth:`World.true_poses` gives ``{name: (x m, y m, th rad)}`` in the world frame, the
+callable the emulated ceiling camera (:mod:`aria_link.emulator.camera`) takes; ``world.now`` its clock.
+"""
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+from typing import Callable, Iterable, Mapping, Optional, Sequence
+
+from ..clock import RealClock, VirtualClock
+from ..profiles import RobotProfile, load_profile
+from .channel import Channel
+from .endpoints import Endpoint
+from .faults import FaultSpec
+from .firmware import TIME_EPS, Firmware, FirmwareSettings, ReceivedCommand
+from .motion import DiffDrive, MotionNoise
+from .walls import Segment, Walls
+
+
+class EmulatedRobot:
+    """One robot of the world: :attr:`body` (motion model), :attr:`firmware`, :attr:`channel` (its link).
+
+    Create through :meth:`World.add_robot`.
+    """
+
+    def __init__(self, world: "World", name: str, profile: RobotProfile, pose: tuple[float, float, float],
+                 noise: MotionNoise | None, settings: FirmwareSettings | None, faults: FaultSpec | None,
+                 seed: int) -> None:
+        self.world = world
+        self.name = name
+        self.profile = profile
+        self.body = DiffDrive(profile, pose, noise)
+        if world.walls:
+            self.body.collides = world.walls.collides
+        self.t = world.clock.now()
+        self.channel = Channel(name, self._receive, world.clock.now, faults, seed)
+        self.firmware = Firmware(profile, self.body, name, self.channel.to_client, settings, world.walls,
+                                 power_on_s=self.t)
+        self.endpoint: Optional[Endpoint] = None
+
+    # ------------------------------------------------------------------ views
+    @property
+    def true_pose(self) -> tuple[float, float, float]:
+        """Where the robot really is: (x m, y m, th rad in [-pi, pi)), world frame."""
+        b = self.body
+        return (b.x, b.y, b.th)
+
+    @property
+    def odometry(self) -> tuple[float, float, float]:
+        """The firmware's odometry (x m, y m, continuous th rad) before wire rounding and wrapping."""
+        b = self.body
+        return (b.ox, b.oy, b.oth)
+
+    @property
+    def commands(self) -> list[ReceivedCommand]:
+        """Every command the robot decoded, with its time, oldest first (a copy)."""
+        with self.world.lock:
+            return list(self.firmware.log)
+
+    @property
+    def packets_received(self) -> int:
+        """Valid packets received since power-on."""
+        return self.firmware.stats.packets
+
+    @property
+    def url(self) -> str:
+        """What a client passes to ``serial.serial_for_url`` to reach this robot."""
+        if self.endpoint is None:
+            raise ValueError(f"robot {self.name!r} has no endpoint")
+        return self.endpoint.url
+
+    def set_pose(self, x: float, y: float, th: float) -> None:
+        """Move the robot (its true pose, m and rad) without touching its odometry (a kidnapping)."""
+        with self.world.lock:
+            self.body.x, self.body.y, self.body.th = float(x), float(y), float(th)
+
+    # ------------------------------------------------------------------ time
+    def next_due(self) -> float:
+        return min(self.firmware.next_due(), self.channel.next_due(self.t))
+
+    def advance_to(self, t: float) -> None:
+        """Integrate the robot up to ``t`` (s), running the firmware's due events on the way."""
+        fw, ch = self.firmware, self.channel
+        for _ in range(1_000_000):
+            due = min(fw.next_due(), ch.next_due(self.t))
+            target = min(t, due)
+            if target > self.t:
+                self.body.step(target - self.t)
+                self.t = target
+            if due > t + TIME_EPS:
+                return
+            now = max(due, self.t)
+            ch.pump(now)
+            fw.on_time(now)
+
+    def _receive(self, data: bytes, now: float) -> None:
+        # called by the channel with the world lock held
+        self.advance_to(now)
+        self.firmware.receive(data, now)
+        self.world._received()
+
+
+class World:
+    """Robots on one clock, with optional walls (a rectangle and/or segments, m) for sonar and collisions.
+
+    ``clock`` defaults to real time. All state is guarded by :attr:`lock` (re-entrant).
+    """
+
+    def __init__(self, clock: RealClock | VirtualClock | None = None,
+                 walls: Iterable[Segment | Sequence[float]] = (), seed: int = 0) -> None:
+        self.clock = clock or RealClock()
+        self.walls = Walls(walls)
+        self.seed = seed
+        self.lock = threading.RLock()
+        self._cond = threading.Condition(self.lock)
+        self.robots: dict[str, EmulatedRobot] = {}
+        #: called (under the lock) after bytes from a client were applied; the runner's thread uses it
+        self.on_receive: Optional[Callable[[], None]] = None
+
+    @property
+    def virtual(self) -> bool:
+        return bool(getattr(self.clock, "is_virtual", False))
+
+    def now(self) -> float:
+        """The world's clock (s)."""
+        return self.clock.now()
+
+    def add_robot(self, profile: RobotProfile | str, name: Optional[str] = None,
+                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0), noise: MotionNoise | None = None,
+                  settings: FirmwareSettings | None = None, faults: FaultSpec | str | None = None) -> EmulatedRobot:
+        """Add a robot of ``profile`` (a RobotProfile, a built-in name or a .p path) at ``pose`` (m, m, rad).
+
+        ``name`` (default: the profile's subtype, numbered if taken) is the SYNC2 robot name and the key
+        in :meth:`true_poses`. ``faults`` is a :class:`FaultSpec` or a spec string for its link.
+        """
+        prof = profile if isinstance(profile, RobotProfile) else load_profile(profile)
+        if isinstance(faults, str):
+            faults = FaultSpec.parse(faults)
+        with self.lock:
+            if name is None:
+                name, k = prof.subtype, 2
+                while name in self.robots:
+                    name, k = f"{prof.subtype}-{k}", k + 1
+            if name in self.robots:
+                raise ValueError(f"the world already has a robot named {name!r}")
+            if noise is not None and noise.seed == 0 and self.seed:
+                seed = random.Random(f"aria-emu-noise:{self.seed}:{name}").getrandbits(32)
+                noise = MotionNoise(noise.slip_std, noise.slip_bias, noise.encoder_std, seed=seed)
+            robot = EmulatedRobot(self, name, prof, pose, noise, settings, faults, self.seed)
+            self.robots[name] = robot
+            return robot
+
+    def __getitem__(self, name: str) -> EmulatedRobot:
+        return self.robots[name]
+
+    def true_poses(self) -> dict[str, tuple[float, float, float]]:
+        """``{name: (x m, y m, th rad)}`` of every robot, world frame (the camera's truth callable)."""
+        with self.lock:
+            return {name: r.true_pose for name, r in self.robots.items()}
+
+    # ------------------------------------------------------------------ time
+    def next_due(self) -> float:
+        """The earliest time (s) any robot or link needs stepping (inf if none)."""
+        with self.lock:
+            return min((r.next_due() for r in self.robots.values()), default=math.inf)
+
+    def step_to(self, t: float) -> None:
+        """Integrate every robot up to ``t`` (s)."""
+        with self.lock:
+            for r in self.robots.values():
+                r.advance_to(t)
+
+    def advance(self, dt: float) -> float:
+        """Virtual clock only: move time forward by ``dt`` s, event by event; returns the new time."""
+        if not self.virtual:
+            raise RuntimeError("World.advance needs a VirtualClock; with real time the emulator's thread steps it")
+        if dt < 0:
+            raise ValueError(f"cannot advance by a negative time ({dt} s)")
+        clock: VirtualClock = self.clock  # type: ignore[assignment]
+        with self.lock:
+            target = clock.now() + dt
+            while True:
+                now = clock.now()
+                nxt = min(target, self.next_due())
+                if nxt > now:
+                    clock.advance(nxt - now)
+                self.step_to(clock.now())
+                if nxt >= target - TIME_EPS:
+                    break
+            return clock.now()
+
+    # ------------------------------------------------------------------ waiting for clients
+    def _received(self) -> None:
+        self._cond.notify_all()
+        if self.on_receive is not None:
+            self.on_receive()
+
+    def packet_counts(self) -> dict[str, int]:
+        """``{name: valid packets received so far}``: a mark for :meth:`wait_packets`."""
+        with self.lock:
+            return {name: r.firmware.stats.packets for name, r in self.robots.items()}
+
+    def wait_packets(self, targets: Mapping[str, int], timeout: float = 5.0) -> bool:
+        """Block until each named robot has received at least ``targets[name]`` valid packets in total.
+
+        ``timeout`` is wall-clock seconds (the client's bytes travel in real time even when the world's
+        clock is virtual). Returns False on timeout.
+        """
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if all(self.robots[n].firmware.stats.packets >= k for n, k in targets.items()):
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.5))
+
+
+__all__ = ["EmulatedRobot", "World"]
