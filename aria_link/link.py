@@ -18,7 +18,7 @@ to attach to a bug report and to read back with :func:`read_capture`::
     1.200000 close
 
 ``>`` is host to robot (transmitted), ``<`` robot to host (received), timestamps are seconds of the
-clock the link was given.
+clock the link was given, written exactly (``repr`` of the float) so that a replay sees the same times.
 """
 from __future__ import annotations
 
@@ -104,19 +104,19 @@ class CaptureWriter:
     def rx(self, t: float, data: bytes) -> None:
         """Record bytes received from the robot at time ``t`` (s)."""
         if data:
-            self._write(f"{t:.6f} < {data.hex()}\n")
+            self._write(f"{t!r} < {data.hex()}\n")
 
     def tx(self, t: float, data: bytes) -> None:
         """Record bytes sent to the robot at time ``t`` (s)."""
         if data:
-            self._write(f"{t:.6f} > {data.hex()}\n")
+            self._write(f"{t!r} > {data.hex()}\n")
 
     def event(self, t: float, kind: str, info: str = "") -> None:
         """Record a link event (``open``, ``baud``, ``close``) or a ``mark``; ``info`` is one line of text."""
         if kind not in ("open", "baud", "close", "mark"):
             raise ValueError(f"capture event kind {kind!r} is not open, baud, close or mark")
         text = " ".join(info.split())
-        self._write(f"{t:.6f} {kind} {text}\n" if text else f"{t:.6f} {kind}\n")
+        self._write(f"{t!r} {kind} {text}\n" if text else f"{t!r} {kind}\n")
 
     def mark(self, t: float, text: str) -> None:
         """Record a client marker (e.g. ``track p3dx-sh``)."""

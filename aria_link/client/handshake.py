@@ -152,6 +152,8 @@ class PacketChannel:
         """Forget pending packets and any partial packet (after a baud change)."""
         self._pending.clear()
         self.parser.reset()
+        if self.link.capture is not None:
+            self.link.capture.mark(self.clock.now(), "parser-reset")
 
 
 def _close_still_open(ch: PacketChannel, opts: HandshakeOptions) -> None:
