@@ -25,6 +25,7 @@ from .desired import DesiredState, RobotState, desired_state
 from .formation import Formation, Schedule
 from .gains import GainContext, GainPolicy, make_gain_policy
 from .geometry import BearingFrame, Pose
+from .team import desired_path, predict_team
 
 #: Bound on the differenced desired accelerations fed to the prediction (m/s², rad/s²).
 MAX_DESIRED_RATE = 2.0
@@ -115,7 +116,15 @@ class FollowerController:
             vd_rate = min(max((ds.v_d - self._last[1].v_d) / span, -lim), lim)
             wd_rate = min(max((ds.w_d - self._last[1].w_d) / span, -lim), lim)
         e = tracking_error(pose, ds.pose)
-        ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed)
+        path = None
+        if getattr(self.policy, "team_prediction", False):
+            n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
+            predicted = predict_team(self.schedule, t, leaders, active.new.leaders, n, pdt, self.bearing,
+                                     self.limits)
+            if all(r in predicted for r in active.new.leaders) and (active.old is None or
+                                                                    all(r in predicted for r in active.old.leaders)):
+                path = desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing)
+        ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed, path)
         decision = self.policy.select(ctx)
         v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
         v, w, sat = saturate(v_raw, w_raw, self._v_prev, self._w_prev, self.dt, self.limits)

@@ -48,7 +48,8 @@ class GainContext:
 
     e: tracking error (m, m, rad); v_d, w_d: desired velocities (m/s, rad/s); vd_rate, wd_rate: their
     measured rates of change (m/s², rad/s²); v_prev, w_prev: last applied command; dt: sampling period (s);
-    relation_changed: True at the first sample of a new relation (formation switch).
+    relation_changed: True at the first sample of a new relation (formation switch); path: optional
+    predicted (v_d per period, ω_d per period, desired increments (N, 3)) from :mod:`rhlf.team`.
     """
 
     e: np.ndarray
@@ -60,6 +61,7 @@ class GainContext:
     vd_rate: float = 0.0
     wd_rate: float = 0.0
     relation_changed: bool = False
+    path: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -161,6 +163,9 @@ class ScipyPaperGains:
 FAST_KX = (0.4, 0.8, 1.5)
 FAST_KY = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 FAST_KTHETA = (0.5, 1.0, 2.0, 3.5)
+#: Damping ratios of the `fast` mode: k_θ = max(k_θ,min, 2 ζ |v_d| √k_y) (see :meth:`FastGains.candidates`).
+FAST_ZETA = (0.5, 0.7, 1.0, 1.4, 2.0)
+FAST_KTHETA_MIN = 0.3
 
 
 @dataclass
@@ -173,22 +178,48 @@ class FastGains:
     kx_values: tuple[float, ...] = FAST_KX
     ky_values: tuple[float, ...] = FAST_KY
     ktheta_values: tuple[float, ...] = FAST_KTHETA
+    zeta_values: tuple[float, ...] | None = None
+    ktheta_min: float = FAST_KTHETA_MIN
+    step_s: float | None = None
     predict_leader: bool = True
+    team_prediction: bool = False
+    lyapunov_rule: bool = True
     name: str = "fast"
     _grid: np.ndarray = field(init=False, repr=False)
     _ky: float | None = field(default=None, init=False, repr=False)
     _v_ref: float = field(default=math.inf, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, self.ktheta_values)), float).T
+        third = self.ktheta_values if self.zeta_values is None else self.zeta_values
+        self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, third)), float).T
+
+    def candidates(self, v_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate (k_x, k_y, k_θ) arrays at desired speed v_d (m/s).
+
+        With ``zeta_values`` set, k_θ is tied to k_y through the damping ratio ζ of the linearised e_y–e_θ
+        pair s² + k_θ s + k_y v_d² (k_θ = 2ζ|v_d|√k_y, at least ``ktheta_min``), so every candidate is a
+        well-damped pair whatever v_d; otherwise k_θ takes the fixed ``ktheta_values``.
+        """
+        kx, ky, third = self._grid
+        if self.zeta_values is None:
+            return kx, ky, third
+        return kx, ky, np.maximum(self.ktheta_min, 2.0 * abs(v_d) * third * np.sqrt(ky))
 
     def reset(self) -> None:
         self._ky, self._v_ref = None, math.inf
 
+    def pred_dt(self, dt: float) -> float:
+        """Prediction step (s): ``step_s`` if set (coarser than the sampling period is cheaper), else dt."""
+        return self.step_s or dt
+
+    def horizon_steps(self, dt: float) -> int:
+        """Number of prediction steps in the horizon."""
+        return int(round(self.horizon_s / self.pred_dt(dt)))
+
     def desired_sequence(self, ctx: GainContext) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted v_d, ω_d per period over the horizon (m/s, rad/s)."""
-        n = int(round(self.horizon_s / ctx.dt))
-        tau = (np.arange(n) + 0.5) * ctx.dt
+        """Predicted v_d, ω_d per period over the horizon (m/s, rad/s), extrapolated from their rates."""
+        n = self.horizon_steps(ctx.dt)
+        tau = (np.arange(n) + 0.5) * self.pred_dt(ctx.dt)
         if not self.predict_leader:
             return np.full(n, ctx.v_d), np.full(n, ctx.w_d)
         vmax = self.limits.v_max
@@ -202,24 +233,28 @@ class FastGains:
         switching instants never increase and V stays below its value at the start of the relation.
         """
         ky = self._grid[1]
-        if self._ky is None or ctx.relation_changed:
+        if self._ky is None or ctx.relation_changed or not self.lyapunov_rule:
             return np.ones(ky.shape, bool)
         v_new = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2) + 0.5 * ctx.e[2] ** 2 / ky
         return (ky == self._ky) | (v_new <= self._v_ref)
 
     def costs(self, ctx: GainContext) -> np.ndarray:
         """Predicted cost of every candidate (inf where not admissible)."""
-        vd, wd = self.desired_sequence(ctx)
-        kx, ky, kt = self._grid
-        j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=ctx.dt, limits=self.limits, v_prev=ctx.v_prev,
-                          w_prev=ctx.w_prev, weights=self.weights)
+        inc = None
+        if ctx.path is not None and len(ctx.path[0]) == self.horizon_steps(ctx.dt):
+            vd, wd, inc = ctx.path
+        else:
+            vd, wd = self.desired_sequence(ctx)
+        kx, ky, kt = self.candidates(ctx.v_d)
+        j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=self.pred_dt(ctx.dt), limits=self.limits, v_prev=ctx.v_prev,
+                          w_prev=ctx.w_prev, weights=self.weights, increments=inc)
         return np.where(self.admissible(ctx), j, np.inf)
 
     def select(self, ctx: GainContext) -> GainDecision:
         t0 = time.perf_counter()
         j = self.costs(ctx)
         i = int(np.argmin(j))
-        kx, ky, kt = (float(v) for v in self._grid[:, i])
+        kx, ky, kt = (float(a[i]) for a in self.candidates(ctx.v_d))
         if ky != self._ky or ctx.relation_changed:
             self._ky, self._v_ref = ky, lyapunov(ctx.e, ky)
         return GainDecision(Gains(kx, kt, ky), float(j[i]), time.perf_counter() - t0)

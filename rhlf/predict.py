@@ -53,15 +53,38 @@ def paper_costs(e0, v_d: float, w_d: float, k_x: np.ndarray, k_theta: np.ndarray
 
 @dataclass(frozen=True)
 class SampledCost:
-    """Weights of :func:`sampled_costs`: running ``q`` (per second) and terminal ``p`` on (e_x², e_y², e_θ²)."""
+    """Weights of :func:`sampled_costs` on (e_x², e_y², e_θ²): running ``q`` (per second), terminal ``p``.
 
-    q: tuple[float, float, float] = (1.0, 4.0, 0.25)
-    p: tuple[float, float, float] = (1.0, 8.0, 0.5)
+    With ``cost_to_go`` the terminal cost is instead each candidate's own infinite-horizon cost-to-go
+    under the running weights (see :func:`cost_to_go`), which removes the myopia of a short horizon.
+    """
+
+    q: tuple[float, float, float] = (1.0, 8.0, 0.25)
+    p: tuple[float, float, float] = (1.0, 16.0, 0.5)
+    cost_to_go: bool = False
+    vd_floor: float = 0.03
+
+
+def cost_to_go(ex, ey, eth, k_x, k_y, k_theta, v_d: float, q=(1.0, 1.0, 1.0), vd_floor: float = 0.03):
+    """Infinite-horizon cost ∫ q·e² dt of the law's linearisation from e, for gains held (vectorised).
+
+    Linearised on a straight line: ė_x = −k_x e_x; ė_y = v_d e_θ, ė_θ = −k_θ e_θ − k_y v_d e_y. The e_y–e_θ
+    part solves AᵀP + PA = −diag(q_y, q_θ) in closed form: with a = v_d,
+    r = q_y/(2 k_y a), s = (q_θ + q_y/k_y)/(2 k_θ), p = k_y s + k_θ q_y/(2 k_y a²). |v_d| is floored at
+    ``vd_floor`` (m/s): with v_d = 0, e_y cannot be removed at all and its cost-to-go is infinite.
+    """
+    a = v_d if abs(v_d) >= vd_floor else (vd_floor if v_d >= 0 else -vd_floor)
+    qx, qy, qt = q
+    r = qy / (2.0 * k_y * a)
+    s = (qt + qy / k_y) / (2.0 * k_theta)
+    p = k_y * s + k_theta * qy / (2.0 * k_y * a * a)
+    return qx * ex * ex / (2.0 * k_x) + p * ey * ey + 2.0 * r * ey * eth + s * eth * eth
 
 
 def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
                   k_theta: np.ndarray, *, dt: float = 0.1, limits: Limits | None = None, v_prev: float = 0.0,
-                  w_prev: float = 0.0, weights: SampledCost = SampledCost()) -> np.ndarray:
+                  w_prev: float = 0.0, weights: SampledCost = SampledCost(),
+                  increments: np.ndarray | None = None) -> np.ndarray:
     """Predicted cost of the sampled, saturated closed loop for candidate gains (arrays of one shape).
 
     :param e0: current error (m, m, rad).
@@ -69,6 +92,9 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
     :param dt: sampling period (s); the horizon is ``len(vd_seq) * dt``.
     :param limits: saturation applied to the predicted commands (None: none).
     :param v_prev, w_prev: command applied over the last period (m/s, rad/s), for the acceleration limits.
+    :param increments: optional (N, 3) motion of the desired posture over each period, in its own frame at
+        the start of the period (m, m, rad), e.g. from a prediction of the leaders; default: arcs of
+        (v_d, ω_d).
     """
     shape = np.broadcast(k_x, k_y, k_theta).shape
     ex = np.full(shape, float(e0[0]))
@@ -79,7 +105,12 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
     qx, qy, qt = (qi * dt for qi in weights.q)
     cost = np.zeros(shape)
     half = 0.5 * dt
-    for vd, wd in zip(np.asarray(vd_seq, float), np.asarray(wd_seq, float)):
+    vd_seq, wd_seq = np.asarray(vd_seq, float), np.asarray(wd_seq, float)
+    if increments is None:
+        hd = wd_seq * half
+        ld = vd_seq * dt * _sinc(hd)
+        increments = np.column_stack([ld * np.cos(hd), ld * np.sin(hd), wd_seq * dt])
+    for vd, wd, (adx, ady, dth) in zip(vd_seq.tolist(), wd_seq.tolist(), np.asarray(increments, float).tolist()):
         cost += qx * ex * ex + qy * ey * ey + qt * eth * eth
         c, s = np.cos(eth), np.sin(eth)
         v = vd * c + k_x * ex
@@ -89,10 +120,6 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
             v = np.minimum(np.maximum(v, np.maximum(vp - dv, -limits.v_max)), np.minimum(vp + dv, limits.v_max))
             w = np.minimum(np.maximum(w, np.maximum(wp - dw, -limits.w_max)), np.minimum(wp + dw, limits.w_max))
             vp, wp = v, w
-        # desired posture's displacement over the period, in its own frame (scalars)
-        hd = wd * half
-        ld = vd * dt * (np.sin(hd) / hd if hd != 0.0 else 1.0)
-        adx, ady = ld * np.cos(hd), ld * np.sin(hd)
         # robot's arc: chord length v·dt·sinc(φ/2) at angle φ/2, then rotate the error by −φ
         h = w * half
         ch, sh = np.cos(h), np.sin(h)
@@ -102,6 +129,8 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
         cp = 1.0 - 2.0 * sh * sh
         sp = 2.0 * sh * ch
         ex, ey = cp * px + sp * py, cp * py - sp * px
-        eth = eth + (wd * dt - 2.0 * h)
+        eth = eth + (dth - 2.0 * h)
+    if weights.cost_to_go:
+        return cost + cost_to_go(ex, ey, eth, k_x, k_y, k_theta, float(vd_seq[-1]), weights.q, weights.vd_floor)
     px_, py_, pt_ = weights.p
     return cost + px_ * ex * ex + py_ * ey * ey + pt_ * eth * eth

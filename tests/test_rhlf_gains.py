@@ -98,3 +98,30 @@ def test_fast_leader_prediction_extrapolates_desired_motion():
 def test_unknown_mode_is_rejected():
     with pytest.raises(ValueError, match="unknown gain mode"):
         make_gain_policy("fastest")
+
+
+def test_cost_to_go_solves_the_lyapunov_equation():
+    from scipy.linalg import solve_continuous_lyapunov
+    from rhlf.predict import cost_to_go
+    vd, ky, kt, q = 0.15, 16.0, 1.3, (1.0, 2.0, 0.5)
+    a = np.array([[0.0, vd], [-ky * vd, -kt]])
+    p = solve_continuous_lyapunov(a.T, -np.diag([q[1], q[2]]))
+    for ey, et in [(0.3, 0.0), (0.0, 0.4), (0.2, -0.5)]:
+        x = np.array([ey, et])
+        assert cost_to_go(0.0, ey, et, 1.0, ky, kt, vd, q) == pytest.approx(x @ p @ x)
+
+
+def test_team_prediction_rolls_the_group_leader_and_closes_followers():
+    from rhlf.desired import RobotState
+    from rhlf.geometry import BearingFrame
+    from rhlf.team import desired_path, predict_team
+    s = load_scenario("switch")
+    states = {r: RobotState(p, 0.15 if r == "R1" else 0.0, 0.0) for r, p in s.robots.items()}
+    pred = predict_team(s.schedule, 0.0, states, ("R1", "R2"), 30, 0.1, BearingFrame.LEADER, P3DX_LIMITS)
+    r1 = pred["R1"][-1].pose
+    assert (r1.x, r1.y) == pytest.approx((0.5 + 0.45, 1.5))            # 3 s at 0.15 m/s
+    e_start = tracking_error(pred["R2"][0].pose, Pose(0.5, 2.5, 0.0))
+    e_end = tracking_error(pred["R2"][-1].pose, Pose(r1.x, r1.y + 1.0, 0.0))
+    assert np.linalg.norm(e_end) < 0.5 * np.linalg.norm(e_start)       # the predicted R2 closes in
+    vd, wd, inc = desired_path(s.schedule, "R3", 0.0, pred, 30, 0.1, BearingFrame.LEADER)
+    assert vd.shape == wd.shape == (30,) and inc.shape == (30, 3)

@@ -1,0 +1,91 @@
+"""Prediction of the leaders' motion over a horizon, for the `fast` mode's receding horizon.
+
+A follower whose leader is itself a follower (R3 under SSOS on R1 and R2) sees its desired posture move
+as that leader converges. Holding the leader's current velocity is a poor prediction of that. Here the
+team is rolled forward instead: robots with no relation (the group leader), or whose own leaders' states
+are unknown, keep their current (v, ω) along exact arcs; every other robot is simulated closing on its
+own desired posture with the tracking law at nominal gains, saturated to the limits. The schedule is
+evaluated at each future time, so an upcoming formation switch is part of the prediction.
+"""
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .control import Gains, Limits, arc_step, control_law, saturate, tracking_error
+from .desired import DesiredState, RobotState, desired_state
+from .formation import Schedule
+from .geometry import BearingFrame, wrap_angle
+
+#: Gains assumed for a leader that is itself a follower (the best constant gains of the benchmark's grid).
+NOMINAL_LEADER_GAINS = Gains(0.8, 2.5, 32.0)
+
+
+def _needed(schedule: Schedule, names: Sequence[str], times: Sequence[float]) -> list[str]:
+    out: set[str] = set()
+    todo = list(names)
+    while todo:
+        r = todo.pop()
+        if r in out:
+            continue
+        out.add(r)
+        for t in times:
+            rel = schedule.formation_at(t).relations.get(r)
+            if rel is not None:
+                todo.extend(rel.leaders)
+    return [r for r in schedule.robots if r in out]
+
+
+def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState], targets: Sequence[str], n: int,
+                 dt: float, bearing: BearingFrame, limits: Limits,
+                 gains: Gains = NOMINAL_LEADER_GAINS) -> dict[str, list[RobotState]]:
+    """States (pose and the command held over the next period) of ``targets`` at t + k·dt, k = 0..n.
+
+    :param states: current states (pose, last applied v m/s and ω rad/s) of every robot known.
+    :param targets: robots whose trajectories are wanted (their leaders are predicted as needed).
+    """
+    times = [t, t + n * dt]
+    robots = [r for r in _needed(schedule, targets, times) if r in states]
+    simulated = {}
+    for r in robots:
+        rels = [schedule.formation_at(tt).relations.get(r) for tt in times]
+        simulated[r] = all(rel is not None and all(l in robots for l in rel.leaders) for rel in rels)
+    pose = {r: states[r].pose for r in robots}
+    cmd = {r: (states[r].v, states[r].w) for r in robots}
+    out: dict[str, list[RobotState]] = {r: [] for r in robots}
+    for k in range(n + 1):
+        tk = t + k * dt
+        now: dict[str, RobotState] = {}
+        for r in robots:
+            if simulated[r]:
+                ds = desired_state(schedule.relation_at(r, tk), now, bearing)
+                v, w = control_law(tracking_error(pose[r], ds.pose), ds.v_d, ds.w_d, gains)
+                cmd[r] = saturate(v, w, *cmd[r], dt, limits)[:2]
+            now[r] = RobotState(pose[r], *cmd[r])
+            out[r].append(now[r])
+        for r in robots:
+            pose[r] = arc_step(pose[r], cmd[r][0], cmd[r][1], dt)
+    return out
+
+
+def desired_path(schedule: Schedule, follower: str, t: float, predicted: Mapping[str, list[RobotState]], n: int,
+                 dt: float, bearing: BearingFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted v_d, ω_d per period (n,) and the desired posture's increments (n, 3) in its own frame.
+
+    ``predicted`` holds the leaders' predicted states for k = 0..n (from :func:`predict_team`).
+    """
+    ds: list[DesiredState] = []
+    for k in range(n + 1):
+        leaders = {r: s[k] for r, s in predicted.items()}
+        ds.append(desired_state(schedule.relation_at(follower, t + k * dt), leaders, bearing))
+    vd = np.array([d.v_d for d in ds[:n]])
+    wd = np.array([d.w_d for d in ds[:n]])
+    inc = np.empty((n, 3))
+    for k in range(n):
+        a, b = ds[k].pose, ds[k + 1].pose
+        c, s = math.cos(a.theta), math.sin(a.theta)
+        dx, dy = b.x - a.x, b.y - a.y
+        inc[k] = (c * dx + s * dy, -s * dx + c * dy, wrap_angle(b.theta - a.theta))
+    return vd, wd, inc
