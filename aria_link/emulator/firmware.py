@@ -165,11 +165,17 @@ class Firmware:
                 continue
             self.last_rx_s = now
             self.watchdog_tripped = False
-            self.log.append(ReceivedCommand(now, cmd.number, cmd.name, cmd.arg, cmd.data, self.state))
+            self.log.append(ReceivedCommand(now, cmd.number, self._name(cmd), cmd.arg, cmd.data, self.state))
             if self.state == OPEN:
                 self._open_command(cmd, now)
             else:
                 self._closed_command(cmd, now)
+
+    def _name(self, cmd: CommandPacket) -> str:
+        """The command's name as this state reads it (0/1/2 are SYNC0/1/2 while closed, 1 then OPEN)."""
+        if self.state == CLOSED and cmd.number in (0, 1, 2) and not (cmd.number == 1 and self.sync_step == 3):
+            return f"SYNC{cmd.number}"
+        return cmd.name
 
     def _closed_command(self, cmd: CommandPacket, now: float) -> None:
         n, step = cmd.number, self.sync_step

@@ -147,7 +147,7 @@ class DiffDrive:
         #: current servo velocities (m/s, rad/s)
         self.v = 0.0
         self.w = 0.0
-        #: velocities the wheels really had in the last sub-step (0 when stalled), m/s
+        #: wheel velocities at the end of the last sub-step (m/s; no rolling while stalled)
         self.left_mps = self.right_mps = 0.0
         self.enabled = False
         self.stalled = False
@@ -311,11 +311,13 @@ class DiffDrive:
             self.th = wrap_pi(self.th + t_dth)
             rot = 0.5 * (mr - ml)
             ml, mr = -rot, rot
-            self.left_mps, self.right_mps = ml / h, mr / h
+            half_w = 0.5 * self.w * self.track_m
+            self.left_mps, self.right_mps = -half_w, half_w
         else:
             self.stalled = False
             self.x, self.y, self.th = nx, ny, wrap_pi(self.th + t_dth)
-            self.left_mps, self.right_mps = ml / h, mr / h
+            half_w = 0.5 * self.w * self.track_m
+            self.left_mps, self.right_mps = self.v - half_w, self.v + half_w
         m_ds, m_dth = 0.5 * (ml + mr), (mr - ml) / self.track_m
         self.ox, self.oy = _arc(self.ox, self.oy, self.oth, m_ds, m_dth)
         self.oth += m_dth
