@@ -1,0 +1,110 @@
+"""aria_link.link: opening URLs, reading with timestamps, baud changes, capture files."""
+from __future__ import annotations
+
+import pytest
+
+from aria_link.clock import VirtualClock
+from aria_link.link import (
+    CAPTURE_MAGIC, CaptureFormatError, CaptureRecord, CaptureWriter, LinkError, iter_capture, open_link,
+    read_capture,
+)
+
+from test_client_helpers import silent_tcp, wait_until
+
+
+def _read_all(link, n: int) -> bytes:
+    got = bytearray()
+    assert wait_until(lambda: got.extend(link.read()[1]) or len(got) >= n, 5.0)
+    return bytes(got)
+
+
+def test_loop_round_trip_with_clock_timestamps(tmp_path):
+    clock = VirtualClock(start=12.5)
+    cap = CaptureWriter(tmp_path / "c.cap")
+    with open_link("loop://", 9600, clock=clock, capture=cap) as link:
+        assert link.supports_baud and link.baud == 9600
+        assert link.write(b"\xfa\xfb\x03\x00\x00\x00") == 12.5
+        t, data = link.read()
+        assert (t, data) == (12.5, b"\xfa\xfb\x03\x00\x00\x00")
+        clock.advance(0.25)
+        link.set_baud(38400)
+        assert link.baud == 38400
+        cap.mark(clock.now(), "track p3dx-sh")
+    cap.close()
+    recs = read_capture(tmp_path / "c.cap")
+    assert [r.kind for r in recs] == ["open", "tx", "rx", "baud", "mark", "close"]
+    assert recs[0].info == "loop:// 9600"
+    assert recs[1] == CaptureRecord(12.5, "tx", b"\xfa\xfb\x03\x00\x00\x00")
+    assert recs[2].data == recs[1].data
+    assert recs[3] == CaptureRecord(12.75, "baud", info="38400")
+    assert recs[4].info == "track p3dx-sh"
+
+
+def test_capture_times_are_exact(tmp_path):
+    t = 0.1 + 0.2  # 0.30000000000000004: the capture keeps every bit
+    with CaptureWriter(tmp_path / "c.cap") as cap:
+        cap.rx(t, b"\x01\x02")
+    (rec,) = read_capture(tmp_path / "c.cap")
+    assert rec.t == t and rec.kind == "rx" and rec.data == b"\x01\x02"
+
+
+def test_read_returns_everything_available():
+    with open_link("loop://") as link:
+        link.write(bytes(range(200)))
+        assert _read_all(link, 200) == bytes(range(200))
+        assert link.read()[1] == b""  # timeout, nothing there
+
+
+def test_socket_links_have_no_baud(tmp_path):
+    with silent_tcp() as url:
+        with open_link(url) as link:
+            assert not link.supports_baud
+
+
+@pytest.mark.parametrize("url, baud, match", [
+    ("", 9600, "non-empty"),
+    ("loop://", 12345, "baud rate 12345"),
+    ("nosuch://x", 9600, "cannot open 'nosuch://x'"),
+])
+def test_bad_arguments_name_the_problem(url, baud, match):
+    with pytest.raises(ValueError, match=match):
+        open_link(url, baud)
+
+
+def test_missing_device_is_a_link_error(tmp_path):
+    with pytest.raises(LinkError, match="cannot open .*nodev"):
+        open_link(str(tmp_path / "nodev"))
+
+
+def test_set_baud_rejects_odd_rates():
+    with open_link("loop://") as link:
+        with pytest.raises(ValueError, match="4800"):
+            link.set_baud(4800)
+
+
+def test_write_after_close_is_a_link_error():
+    link = open_link("loop://")
+    link.close()
+    link.close()  # idempotent
+    with pytest.raises(LinkError, match="closed"):
+        link.write(b"x")
+
+
+@pytest.mark.parametrize("text, match", [
+    ("not a capture\n", "not an aria-link capture"),
+    (CAPTURE_MAGIC + "\nabc < 00\n", "time 'abc'"),
+    (CAPTURE_MAGIC + "\n1.0 ? 00\n", "unknown record kind"),
+    (CAPTURE_MAGIC + "\n1.0 < zz\n", "not hex"),
+    (CAPTURE_MAGIC + "\n1.0\n", "expected 'TIME KIND"),
+])
+def test_bad_capture_files_name_file_and_line(tmp_path, text, match):
+    path = tmp_path / "bad.cap"
+    path.write_text(text)
+    with pytest.raises(CaptureFormatError, match=match):
+        list(iter_capture(path))
+
+
+def test_capture_event_kind_is_checked(tmp_path):
+    with CaptureWriter(tmp_path / "c.cap") as cap:
+        with pytest.raises(ValueError, match="event kind"):
+            cap.event(0.0, "bogus")
