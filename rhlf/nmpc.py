@@ -28,8 +28,8 @@ from .geometry import BearingFrame, Pose
 class NmpcWeights:
     """Running weights q (per second) and terminal weights p on (e_x², e_y², e_θ²), and a small input weight."""
 
-    q: tuple[float, float, float] = (1.0, 8.0, 0.25)
-    p: tuple[float, float, float] = (1.0, 16.0, 0.5)
+    q: tuple[float, float, float] = (1.0, 16.0, 0.25)
+    p: tuple[float, float, float] = (1.0, 32.0, 0.5)
     r_du: float = 1e-4
     v_penalty: float = 1e3
 

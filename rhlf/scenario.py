@@ -61,14 +61,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return scenario_from_dict(tomllib.loads(text))
 
 
-def scenario_from_dict(d: Mapping) -> Scenario:
-    """Build a scenario from a parsed TOML document (see ``rhlf/scenarios/switch.toml``)."""
+def _robots_from_dict(d: Mapping) -> dict[str, Pose]:
+    robots = {}
+    for name, r in d["robots"].items():
+        th = math.radians(float(r["theta_deg"])) if "theta_deg" in r else float(r.get("theta", 0.0))
+        robots[name] = Pose(float(r.get("x", 0.0)), float(r.get("y", 0.0)), th)
+    return robots
+
+
+def schedule_from_dict(d: Mapping) -> Schedule:
+    """The formations and schedule of a parsed TOML document (keys ``robots``, ``group_leader``,
+    ``formations``, ``schedule``; see ``rhlf/scenarios/switch.toml``). Robot order is the ``robots`` order."""
     try:
-        robots = {}
-        for name, r in d["robots"].items():
-            th = math.radians(float(r["theta_deg"])) if "theta_deg" in r else float(r.get("theta", 0.0))
-            robots[name] = Pose(float(r["x"]), float(r["y"]), th)
-        order = tuple(robots)
+        order = tuple(d["robots"])
         group_leader = str(d.get("group_leader", order[0]))
         formations = {fname: formation_from_dict(fname, table, order, group_leader)
                       for fname, table in d["formations"].items()}
@@ -78,11 +83,26 @@ def scenario_from_dict(d: Mapping) -> Scenario:
                 raise FormationError(f"schedule names unknown formation {s['formation']!r}; "
                                      f"known: {sorted(formations)}")
             entries.append(ScheduleEntry(float(s["t"]), formations[s["formation"]], float(s.get("transition_s", 0.0))))
+        return Schedule(tuple(entries))
+    except KeyError as exc:
+        raise FormationError(f"formation file lacks key {exc}") from None
+
+
+def load_schedule(path: str | Path) -> Schedule:
+    """Formations and schedule from a TOML file (a scenario file works too)."""
+    return schedule_from_dict(tomllib.loads(Path(path).read_text(encoding="utf-8")))
+
+
+def scenario_from_dict(d: Mapping) -> Scenario:
+    """Build a scenario from a parsed TOML document (see ``rhlf/scenarios/switch.toml``)."""
+    try:
+        robots = _robots_from_dict(d)
+        schedule = schedule_from_dict(d)
         duration = float(d.get("duration", 60.0))
         phases = tuple(Phase(str(p["name"]), float(p["t0"]), float(p["t1"])) for p in d.get("phases", ())) \
             or (Phase("run", 0.0, duration),)
-        return Scenario(name=str(d.get("name", "scenario")), robots=robots, group_leader=group_leader,
-                        leader=LeaderProgram.from_dicts(d.get("leader", ())), schedule=Schedule(tuple(entries)),
+        return Scenario(name=str(d.get("name", "scenario")), robots=robots, group_leader=schedule.group_leader,
+                        leader=LeaderProgram.from_dicts(d.get("leader", ())), schedule=schedule,
                         phases=phases, dt=float(d.get("dt", 0.1)), duration=duration,
                         bearing=BearingFrame(d.get("bearing", "leader")), description=str(d.get("description", "")))
     except KeyError as exc:

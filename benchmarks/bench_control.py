@@ -1,0 +1,265 @@
+"""Control-core benchmark: gain-decision speed and convergence of every gain mode, side by side.
+
+Run:  python benchmarks/bench_control.py            (about two minutes on 2 cores)
+      python benchmarks/bench_control.py --json out.json
+
+Prints, in one run:
+1. time per gain decision: `paper` vectorised, `fast`, the scipy.optimize selector of the paper's problem,
+   and the NMPC; the vectorised/scipy cost ratio over states logged along a real run;
+2. the notes' metrics for every scenario and gain mode (+ the NMPC, + `fast` variants), with the largest
+   command and command change seen (limits check);
+3. a grid study of constant gains of the `fast` law (k_x, k_y, k_θ) on switch and backwards;
+4. every goal of issue 5 with the measured figure and whether it is met;
+5. a robustness check on randomly perturbed initial poses (seeded).
+Nothing here is asserted by the tests.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import time
+
+import numpy as np
+
+from rhlf.control import Gains, P3DX_LIMITS
+from rhlf.follower import FollowerController
+from rhlf.gains import ConstantGains, FastGains, GainContext, PaperGains, ScipyPaperGains
+from rhlf.geometry import Pose
+from rhlf.nmpc import NmpcController
+from rhlf.predict import SampledCost
+from rhlf.scenario import load_scenario
+from rhlf.sim import simulate
+
+SCENARIOS = ("switch", "backwards", "stop")
+GOAL_SCENARIOS = ("switch", "backwards")
+DT = 0.1
+
+
+def factory(make_policy):
+    return lambda name, scn, lim, fr: FollowerController(name, scn.schedule, make_policy(lim), lim, fr, scn.dt)
+
+
+def nmpc_factory(name, scn, lim, fr):
+    return NmpcController(name, scn.schedule, lim, fr, scn.dt)
+
+
+VARIANTS = {
+    "constant": None, "paper": None, "fast": None,
+    "nmpc": nmpc_factory,
+    "fast+team": factory(lambda lim: FastGains(limits=lim, team_prediction=True)),
+    "fast+zeta": factory(lambda lim: FastGains(limits=lim, zeta_values=(0.5, 0.7, 1.0, 1.4, 2.0))),
+    "fast-noextrap": factory(lambda lim: FastGains(limits=lim, predict_leader=False)),
+    "fast+ctg": factory(lambda lim: FastGains(limits=lim, weights=SampledCost((1, 1, 1), cost_to_go=True))),
+}
+
+
+def run(scenario, mode, duration=None):
+    s = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    ctl = VARIANTS.get(mode)
+    return simulate(s, mode if ctl is None else "fast", duration=duration, controllers=ctl)
+
+
+def worst_t_e(metrics, phase=0):
+    """Largest settling time of the error norm over the followers in one phase (None if one never settles)."""
+    ts = [m.phases[phase].t_e for m in metrics.values()]
+    return None if any(t is None for t in ts) else max(ts)
+
+
+def limits_seen(res):
+    out = {}
+    for name in res.logs:
+        c = res.commands[name][:-1]
+        out[name] = {"v_max": float(np.abs(c[:, 0]).max()), "w_max": float(np.abs(c[:, 1]).max()),
+                     "a_max": float(np.abs(np.diff(c[:, 0])).max() / DT),
+                     "alpha_max": float(np.abs(np.diff(c[:, 1])).max() / DT)}
+    return out
+
+
+def within_limits(seen, lim=P3DX_LIMITS):
+    eps = 1e-9
+    return all(d["v_max"] <= lim.v_max + eps and d["w_max"] <= lim.w_max + eps and d["a_max"] <= lim.a_max + eps
+               and d["alpha_max"] <= lim.alpha_max + eps for d in seen.values())
+
+
+def timing_section(report):
+    """Decision times and the vectorised/scipy cost agreement on states logged along a paper-mode run."""
+    res = run("switch", "paper", duration=60.0)
+    ctxs = []
+    for log in res.logs.values():
+        a = log.arrays()
+        for k in range(0, len(a["t"]), 10):
+            ctxs.append(GainContext(a["e"][k], float(a["v_d"][k]), 0.0, float(a["v"][k - 1]) if k else 0.0,
+                                    float(a["w"][k - 1]) if k else 0.0, DT))
+    grid, sp, fast = PaperGains(), ScipyPaperGains(), FastGains()
+    t_grid, t_sp, t_fast, ratios = [], [], [], []
+    for ctx in ctxs:
+        d_g = grid.select(ctx)
+        t_grid.append(min(grid.select(ctx).decision_time_s for _ in range(3)))   # best of three, as timeit does
+        d_s = sp.select(ctx)
+        t_sp.append(d_s.decision_time_s)
+        t_fast.append(min(fast.select(ctx).decision_time_s for _ in range(3)))
+        ratios.append(d_g.predicted_cost / d_s.predicted_cost)
+    nm = run("switch", "nmpc", duration=30.0)
+    t_nm = nm.decision_times()
+    med = lambda x: float(np.median(x))  # noqa: E731
+    report["timing"] = {
+        "states": len(ctxs),
+        "paper_vectorised_ms": {"median": med(t_grid) * 1e3, "max": max(t_grid) * 1e3},
+        "fast_ms": {"median": med(t_fast) * 1e3, "max": max(t_fast) * 1e3},
+        "scipy_ms": {"median": med(t_sp) * 1e3, "max": max(t_sp) * 1e3},
+        "nmpc_ms": {"median": med(t_nm) * 1e3, "max": max(t_nm) * 1e3},
+        "speedup_vs_scipy": med(t_sp) / med(t_grid),
+        "cost_ratio_vectorised_over_scipy": {"max": max(ratios), "mean": float(np.mean(ratios))},
+        "candidates": {"paper": int(grid._kx.size), "fast": int(fast._grid.shape[1])},
+    }
+    t = report["timing"]
+    print("== 1. gain decision time (per follower per sample) ==")
+    print(f"states sampled along a paper-mode run of switch: {len(ctxs)}")
+    for k in ("paper_vectorised_ms", "fast_ms", "scipy_ms", "nmpc_ms"):
+        print(f"  {k[:-3]:<18} median {t[k]['median']:8.3f} ms   max {t[k]['max']:8.3f} ms")
+    print(f"  vectorised is {t['speedup_vs_scipy']:.0f}x faster than scipy; cost ratio vectorised/scipy: "
+          f"max {t['cost_ratio_vectorised_over_scipy']['max']:.4f}, mean {t['cost_ratio_vectorised_over_scipy']['mean']:.4f}")
+
+
+def metrics_section(report):
+    print("\n== 2. the notes' metrics per scenario and mode (t_e: |e| < 0.05, t_ey: |e_y| < 0.02, s after phase start) ==")
+    report["runs"] = {}
+    for sc in SCENARIOS:
+        for mode in VARIANTS:
+            if mode == "nmpc" and sc == "switch":
+                duration = 130.0                  # the phases; the NMPC is slow
+            else:
+                duration = None
+            t0 = time.perf_counter()
+            res = run(sc, mode, duration)
+            wall = time.perf_counter() - t0
+            m = res.metrics(with_k_y=mode.startswith("fast"))
+            seen = limits_seen(res)
+            report["runs"][f"{sc}/{mode}"] = {"followers": {k: v.as_dict() for k, v in m.items()},
+                                              "limits_seen": seen, "within_limits": within_limits(seen),
+                                              "decision_ms_median": float(np.median(res.decision_times())) * 1e3,
+                                              "wall_s": wall}
+            cells = []
+            for name, fm in m.items():
+                ph = " ".join(f"{p.name}:{_f(p.t_e)}/{_f(p.t_ey)}" for p in fm.phases)
+                cells.append(f"{name} {ph} ie2={fm.ie2:.2f}")
+            print(f"  {sc:<9} {mode:<14} {' | '.join(cells)}  limits ok={within_limits(seen)}")
+
+
+def _f(x):
+    return "never" if x is None else f"{x:.1f}"
+
+
+def grid_section(report):
+    print("\n== 3. grid study: constant gains of the fast law (worst follower's t_e in the first phase) ==")
+    grid = list(itertools.product((0.3, 0.5, 0.8, 1.2, 2.0), (1, 2, 4, 8, 16, 32, 64, 128),
+                                  (0.3, 0.6, 1.0, 1.5, 2.5, 4.0)))
+    report["grid"] = {}
+    for sc in GOAL_SCENARIOS:
+        s = load_scenario(sc)
+        dur = s.phases[0].t1
+        best = None
+        best_eq7 = None
+        for kx, ky, kt in grid:
+            res = simulate(s, "constant", duration=dur,
+                           controllers=factory(lambda lim, g=Gains(kx, kt, ky): ConstantGains(g)))
+            w = worst_t_e(res.metrics())
+            if w is not None and (best is None or w < best[0]):
+                best = (w, kx, ky, kt)
+            if ky == 1 and w is not None and (best_eq7 is None or w < best_eq7[0]):
+                best_eq7 = (w, kx, ky, kt)
+        report["grid"][sc] = {"best": best, "best_eq7": best_eq7, "size": len(grid)}
+        print(f"  {sc:<9} best of {len(grid)}: t_e {best[0]:.1f} s at k_x={best[1]}, k_y={best[2]}, k_theta={best[3]};"
+              f" best with k_y = 1 (eq. 7): " + (f"t_e {best_eq7[0]:.1f} s at k_x={best_eq7[1]}, k_theta={best_eq7[3]}"
+                                                 if best_eq7 else "never settles"))
+
+
+def goals_section(report):
+    print("\n== 4. goals of issue 5 ==")
+    t = report["timing"]
+    goals = []
+
+    def goal(text, measured, met):
+        goals.append({"goal": text, "measured": measured, "met": bool(met)})
+        print(f"  [{'met' if met else 'NOT met'}] {text}: {measured}")
+
+    goal("paper gain decision <= 0.2 ms (1/500 of 0.1 s), median", f"{t['paper_vectorised_ms']['median']:.3f} ms",
+         t["paper_vectorised_ms"]["median"] <= 0.2)
+    goal("fast gain decision <= 0.2 ms, median", f"{t['fast_ms']['median']:.3f} ms", t["fast_ms"]["median"] <= 0.2)
+    goal("vectorised >= 5x faster than scipy", f"{t['speedup_vs_scipy']:.0f}x", t["speedup_vs_scipy"] >= 5)
+    goal("vectorised cost <= 1.01 x scipy's (worst state)", f"{t['cost_ratio_vectorised_over_scipy']['max']:.4f}",
+         t["cost_ratio_vectorised_over_scipy"]["max"] <= 1.01)
+    for sc in GOAL_SCENARIOS:
+        runs = report["runs"]
+        te = {mode: _worst_doc(runs[f"{sc}/{mode}"]) for mode in ("fast", "constant", "nmpc", "paper")}
+        best = report["grid"][sc]["best"][0]
+        f = te["fast"]
+        goal(f"{sc}: fast brings every follower's |e| < 0.05 within 8 s", _f(f), f is not None and f <= 8.0)
+        goal(f"{sc}: fast at least as fast as the best constant gains of its law ({best:.1f} s)", _f(f),
+             f is not None and f <= best + 1e-9)
+        c = te["constant"]
+        goal(f"{sc}: fast >= 3x as fast as the paper's constant gains ({_f(c)} s)",
+             "n/a" if f is None else (f"{c / f:.1f}x" if c is not None else "constant never settles"),
+             f is not None and (c is None or c >= 3 * f))
+        n = te["nmpc"]
+        goal(f"{sc}: fast within 1.5x of the NMPC ({_f(n)} s)", "n/a" if f is None or n is None else f"{f / n:.2f}x",
+             f is not None and n is not None and f <= 1.5 * n)
+        goal(f"{sc}: fast commands inside the P3-DX limits", str(runs[f"{sc}/fast"]["limits_seen"]),
+             runs[f"{sc}/fast"]["within_limits"])
+    report["goals"] = goals
+
+
+def _worst_doc(run_doc):
+    ts = [f["phases"][0]["t_e"] for f in run_doc["followers"].values()]
+    return None if any(t is None for t in ts) else max(ts)
+
+
+def robustness_section(report, cases_per_scenario=6):
+    print("\n== 5. robustness: initial follower poses perturbed by up to 0.4 m and 0.6 rad (seed 1) ==")
+    rng = np.random.default_rng(1)
+    out = {}
+    for sc in GOAL_SCENARIOS:
+        base = load_scenario(sc)
+        b = report["grid"][sc]["best"]
+        best_const = Gains(b[1], b[3], b[2])
+        rows = {"fast": [], "best constant": [], "nmpc": []}
+        for _ in range(cases_per_scenario):
+            robots = dict(base.robots)
+            for f in base.followers:
+                p = robots[f]
+                robots[f] = Pose(p.x + rng.uniform(-0.4, 0.4), p.y + rng.uniform(-0.4, 0.4), p.theta + rng.uniform(-0.6, 0.6))
+            s = dataclasses.replace(base, robots=robots, phases=(dataclasses.replace(base.phases[0], t1=40.0),))
+            rows["fast"].append(worst_t_e(simulate(s, "fast", duration=40.0).metrics()))
+            rows["best constant"].append(worst_t_e(simulate(
+                s, "constant", duration=40.0, controllers=factory(lambda lim: ConstantGains(best_const))).metrics()))
+            rows["nmpc"].append(worst_t_e(simulate(s, "nmpc", duration=40.0, controllers=nmpc_factory).metrics()))
+        out[sc] = rows
+        for k, v in rows.items():
+            vals = [x if x is not None else float("inf") for x in v]
+            print(f"  {sc:<9} {k:<14} worst t_e per case {[_f(x) for x in v]}  mean {np.mean(vals):.2f} s")
+    report["robustness"] = out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", help="also write the figures to this JSON file")
+    ap.add_argument("--no-robustness", action="store_true", help="skip section 5")
+    args = ap.parse_args(argv)
+    report = {}
+    t0 = time.perf_counter()
+    timing_section(report)
+    metrics_section(report)
+    grid_section(report)
+    goals_section(report)
+    if not args.no_robustness:
+        robustness_section(report)
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(report, fh, indent=1, default=str)
+
+
+if __name__ == "__main__":
+    main()
