@@ -74,6 +74,7 @@ class ClientStats:
     link_losses: int
     reconnects: int  #: successful reconnections
     reconnect_attempts: int
+    listener_errors: int  #: exceptions raised by SIP listeners (logged, otherwise ignored)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -172,7 +173,9 @@ class Robot:
 
         self._parser_totals = ParserStats()
         self._counts = dict(malformed=0, bytes_in=0, bytes_out=0, commands_sent=0, commands_dropped=0,
-                            command_timeouts=0, link_losses=0, reconnects=0, reconnect_attempts=0)
+                            command_timeouts=0, link_losses=0, reconnects=0, reconnect_attempts=0,
+                            listener_errors=0)
+        self._failed_listeners: set[int] = set()
         self._next_attempt = 0.0
         self._attempt_delay = self._backoff[0]
         self._attempts_this_outage = 0
@@ -349,7 +352,7 @@ class Robot:
                 try:
                     fn(state)
                 except Exception:  # noqa: BLE001 - a listener must not kill the reader
-                    log.exception("%s: SIP listener %r failed", self.name, fn)
+                    self._listener_failed(fn)
         elif isinstance(record, IoRecord):
             with self._cond:
                 self._tracker.update_io(record)
@@ -360,6 +363,16 @@ class Robot:
             self.config = record
         elif kind in RESET_TYPES:
             self._lost(f"robot reports a microcontroller reset (packet 0x{kind:02X})", session)
+
+    def _listener_failed(self, fn: Callable) -> None:
+        self._counts["listener_errors"] += 1
+        key = id(fn)
+        if key in self._failed_listeners:
+            log.debug("%s: SIP listener %r failed again", self.name, fn, exc_info=True)
+        else:
+            self._failed_listeners.add(key)
+            log.exception("%s: SIP listener %r failed (further failures of it are logged at debug level)",
+                          self.name, fn)
 
     # ------------------------------------------------------------------ keeper thread
     def _keeper_main(self) -> None:
@@ -614,7 +627,7 @@ class Robot:
                 commands_sent=c["commands_sent"], commands_dropped=c["commands_dropped"],
                 command_timeouts=c["command_timeouts"], clamped=self._encoder.clamped if self._encoder else 0,
                 link_losses=c["link_losses"], reconnects=c["reconnects"],
-                reconnect_attempts=c["reconnect_attempts"])
+                reconnect_attempts=c["reconnect_attempts"], listener_errors=c["listener_errors"])
 
     def wait_for_sip(self, timeout: float = 1.0) -> RobotState:
         """Block until the next SIP arrives (at most ``timeout`` s of the client's clock); return its state.
