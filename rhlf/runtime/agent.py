@@ -1,0 +1,355 @@
+"""One robot's agent: the aria_link client on its port, the pose estimator, the bus, and the control loop.
+
+As in the paper's Section 3.1, each robot's computer runs two threads of its own: communication (the
+client's reader thread, which hands every SIP over, and the bus's delivery thread, which feeds camera fixes,
+the team's postures, formation changes and commands) and control (:meth:`RobotAgent._control_main`, woken by
+every SIP). Per SIP the control thread
+
+1. feeds the odometry (the SIP's continuous pose, m and rad) to the :class:`~rhlf.estimation.PoseEstimator`,
+2. publishes the robot's posture estimate with the SIP's measured (v, ω) on the bus,
+3. asks its core (:class:`~rhlf.runtime.cores.FollowerCore` or :class:`~rhlf.runtime.cores.LeaderCore`)
+   for the command, and sends it with ``set_velocity`` (zero while holding),
+4. writes a row to the run log and counts the cycle (the lock-step driver of the demo waits on it).
+
+Safety: every exit path (:meth:`close`, an exception in the control thread) stops the robot through the
+client's ``close`` (velocity zero, motors off, CLOSE) and tells the team (state ``exited``). A lost link
+is reported at once (state ``link_lost``) and, when the client reconnects, the robot stays stopped until
+the group server sends ``resume``. Formation changes and commands are accepted only from the configured
+group server; everything else is logged and dropped.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from aria_link.client.state import LinkState
+
+from rhlf.control import Limits, P3DX_LIMITS
+from rhlf.estimation import EstimatorConfig, PoseEstimator
+from rhlf.formation import FormationError
+from rhlf.geometry import BearingFrame, Pose
+from rhlf.leader import LeaderProgram
+
+from .bus import TeamBus
+from .cores import Decision, FollowerCore, LeaderCore
+from .messages import Message, MessageError, authorised, posture_body
+from .runlog import RunLog
+from .schedule_msg import schedule_from_dict
+from .team_state import TeamView
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class AgentSettings:
+    """Timing and behaviour of an agent (s)."""
+
+    stale_after_s: float = 0.5
+    dt: float = 0.1
+    server_id: str = "server"
+    lockstep_wait_s: float = 0.0
+    """Wall time a follower waits for its leaders' postures of the same SIP time (0 in a lab: use the latest;
+    > 0 in the lock-step demo, which makes the run independent of thread timing)."""
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+
+class RobotAgent:
+    """An agent for one robot (leader or follower) on an open :class:`aria_link.client.robot.Robot`."""
+
+    def __init__(self, name: str, robot, bus: TeamBus, core: FollowerCore | LeaderCore,
+                 settings: AgentSettings | None = None, runlog: RunLog | None = None,
+                 truth: Callable[[], tuple[float, float, float]] | None = None) -> None:
+        """
+        :param robot: a connected client (``Robot.connect(...)``); the agent owns it and closes it.
+        :param core: what to decide each cycle; a FollowerCore makes this robot a follower.
+        :param truth: optional true pose source (emulator) for the log only.
+        """
+        self.name = name
+        self.robot = robot
+        self.bus = bus
+        self.core = core
+        self.settings = settings or AgentSettings()
+        self.runlog = runlog
+        self.truth = truth
+        self.role = "follower" if isinstance(core, FollowerCore) else "leader"
+        self.estimator = PoseEstimator(self.settings.estimator)
+        self.team = TeamView(self.settings.stale_after_s)
+        self.state = "starting"
+        self.reason = ""
+        self.cycles = 0
+        self.events: list[tuple[float, str]] = []
+        self.latencies_s: list[float] = []
+        self._seq = 0
+        self._cond = threading.Condition()
+        self._pending = None
+        self._pending_wall = 0.0
+        self._stop = threading.Event()
+        self._link_was_lost = False
+        self._residual = (0.0, 0.0)
+        self._closed = False
+        self.error: BaseException | None = None
+        bus.subscribe("posture", self._on_posture)
+        bus.subscribe("status", self._on_status)
+        bus.subscribe("fix", self._on_fix)
+        bus.subscribe("formation", self._on_formation)
+        bus.subscribe("command", self._on_command)
+        robot.add_listener(self._on_sip)
+        robot.add_link_listener(self._on_link)
+        robot.enable_motors()
+        self._thread = threading.Thread(target=self._control_main, name=f"agent-{name}", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ bus input
+    def _authorised(self, msg: Message) -> bool:
+        why = authorised(msg, self.settings.server_id)
+        if why is not None:
+            self.bus.reject(f"{msg.kind}/{msg.sender}", f"{self.name}: {why}")
+            return False
+        return True
+
+    def _on_posture(self, msg: Message) -> None:
+        if msg.sender != self.name and self._authorised(msg):
+            self.team.on_posture(msg)
+
+    def _on_status(self, msg: Message) -> None:
+        if msg.sender != self.name and self._authorised(msg):
+            self.team.on_status(msg)
+
+    def _on_fix(self, msg: Message) -> None:
+        b = msg.body
+        if b["robot"] != self.name or not self._authorised(msg):
+            return
+        std_m = b.get("std_m", self.settings.estimator.fix_std_m)
+        std_r = b.get("std_rad", self.settings.estimator.fix_std_rad)
+        theta = b.get("theta")
+        cov = ([[std_m ** 2, 0, 0], [0, std_m ** 2, 0], [0, 0, std_r ** 2]] if theta is not None
+               else [[std_m ** 2, 0], [0, std_m ** 2]])
+        self.estimator.add_fix(b["t_image"], b["x"], b["y"], theta, cov)
+
+    def _on_formation(self, msg: Message) -> None:
+        if not self._authorised(msg) or not isinstance(self.core, FollowerCore):
+            return
+        try:
+            schedule = schedule_from_dict(msg.body["schedule"])
+            if self.name not in schedule.followers:
+                raise FormationError(f"{self.name} is not a follower in it")
+        except (FormationError, ValueError) as exc:
+            self.bus.reject(f"formation/{msg.sender}", f"{self.name}: unusable formation schedule: {exc}")
+            return
+        if schedule != self.core.schedule:
+            self.core.set_schedule(schedule)
+            self._event(f"new formation schedule from {msg.sender}")
+
+    def _on_command(self, msg: Message) -> None:
+        b = msg.body
+        if b["target"] not in ("*", self.name) or not self._authorised(msg):
+            return
+        action = b["action"]
+        if action == "start":
+            if self.core.t0 is None:
+                self.core.t0 = float(b["t0"])
+                self._event(f"start, schedule time 0 at {self.core.t0:.2f} s")
+        elif action == "stop":
+            self.core.stop(f"stop command from {msg.sender}")
+            self._event("stop command")
+        elif action == "resume":
+            if self._link_was_lost and self.robot.link_state is not LinkState.CONNECTED:
+                return
+            self._link_was_lost = False
+            self.core.resume()
+            try:
+                self.robot.enable_motors()
+            except Exception:  # noqa: BLE001 - a closed client just stays stopped
+                pass
+            self._event("resume command")
+        elif action == "teleop" and isinstance(self.core, LeaderCore):
+            self.core.teleop(msg.t, float(b["v"]), float(b["w"]))
+        elif action == "shutdown":
+            self._event("shutdown command")
+            self._stop.set()
+            with self._cond:
+                self._cond.notify_all()
+
+    # ------------------------------------------------------------------ client input
+    def _on_sip(self, state) -> None:
+        with self._cond:
+            self._pending = state
+            self._pending_wall = time.perf_counter()
+            self._cond.notify_all()
+
+    def _on_link(self, link_state, reason: str) -> None:
+        if link_state is LinkState.LOST:
+            self._link_was_lost = True
+            self.core.stop(f"link lost: {reason}")
+            self._set_state("link_lost", f"link lost: {reason}")
+        elif link_state is LinkState.CONNECTED and self._link_was_lost:
+            self.estimator.reset_odometry()
+            self._set_state("stopped", "link back after a loss; waiting for a resume command")
+        elif link_state is LinkState.CLOSED and not self._closed:
+            self.core.stop(f"client closed: {reason}")
+            self._set_state("stopped", f"client closed: {reason}")
+        with self._cond:
+            self._cond.notify_all()
+
+    # ------------------------------------------------------------------ control thread
+    def _control_main(self) -> None:
+        try:
+            while not self._stop.is_set():
+                with self._cond:
+                    while self._pending is None and not self._stop.is_set():
+                        self._cond.wait(0.5)
+                    sip, t_wall = self._pending, self._pending_wall
+                    self._pending = None
+                if sip is None:
+                    continue
+                self._cycle(sip, t_wall)
+        except BaseException as exc:  # noqa: BLE001 - any failure must stop the robot
+            self.error = exc
+            log.exception("%s: control loop failed; stopping the robot", self.name)
+        finally:
+            self._shutdown("control loop ended" if self.error is None else f"control loop failed: {self.error!r}")
+
+    def _cycle(self, sip, t_wall: float) -> None:
+        t = sip.t
+        x_o, y_o, th_o = sip.pose
+        self.estimator.add_odometry(t, x_o, y_o, th_o)
+        est = self.estimator.estimate(t)
+        own = Pose(est.x_m, est.y_m, est.theta_rad) if est is not None else None
+        if isinstance(self.core, FollowerCore):
+            if own is not None:
+                self._publish_posture(t, est, sip)
+            if self.settings.lockstep_wait_s > 0 and self.core.t0 is not None:
+                leaders = self.core.leaders_at(t - self.core.t0)
+                self.team.wait_fresh(leaders, t, self.settings.lockstep_wait_s, on_time_s=1.5 * self.settings.dt)
+            d = self.core.decide(t, own, sip.v, sip.w, self.team)
+        else:
+            d = self.core.decide(t, sip.v, sip.w)
+            if own is not None:
+                self._publish_posture(t, est, sip, d.state)
+        if self.robot.link_state is LinkState.CONNECTED:
+            self._send(d.v, d.w)
+        latency = time.perf_counter() - t_wall
+        self.latencies_s.append(latency)
+        self._set_state(d.state, d.reason)
+        self._log(t, own, sip, d, latency)
+        with self._cond:
+            self.cycles += 1
+            self._cond.notify_all()
+
+    def _send(self, v: float, w: float) -> None:
+        """Send (v m/s, w rad/s). ARCOS takes whole mm/s and deg/s, so small turn rates would round to zero and
+        leave a dead band in the heading loop; the rounding error is carried to the next command (first-order
+        error feedback), so the commanded rates average to the wanted ones."""
+        if v == 0.0 and w == 0.0:
+            self._residual = (0.0, 0.0)
+            self.robot.set_velocity(0.0, 0.0)
+            return
+        rv, rw = self._residual
+        v_sent, w_sent = self.robot.set_velocity(v + rv, w + rw)
+        # carry only the rounding part, not what the limits clamped away
+        self._residual = (_bounded(v + rv - v_sent, 0.001), _bounded(w + rw - w_sent, math.radians(1.0)))
+
+    def _publish_posture(self, t: float, est, sip, state: str | None = None) -> None:
+        self._seq += 1
+        std = est.std
+        body = posture_body(self.name, t, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w,
+                            state or self._posture_state(), std)
+        try:
+            self.bus.publish(Message("posture", self.name, self._seq, t, body))
+        except MessageError as exc:
+            log.warning("%s: posture not published: %s", self.name, exc)
+
+    def _posture_state(self) -> str:
+        return self.state if self.state != "starting" else "waiting"
+
+    def _set_state(self, state: str, reason: str) -> None:
+        if state == self.state and reason == self.reason:
+            return
+        changed = state != self.state
+        self.state, self.reason = state, reason
+        if changed:
+            self._event(f"state {state}" + (f": {reason}" if reason else ""))
+        self._seq += 1
+        try:
+            self.bus.publish(Message("status", self.name, self._seq, self.robot.clock.now(),
+                                     {"robot": self.name, "state": state, "reason": reason[:500],
+                                      "link": self.robot.link_state.value}))
+        except MessageError as exc:  # pragma: no cover - the body is built here
+            log.warning("%s: status not published: %s", self.name, exc)
+
+    def _event(self, text: str) -> None:
+        t = self.robot.clock.now()
+        self.events.append((t, text))
+        log.info("%s at %.2f s: %s", self.name, t, text)
+
+    def _log(self, t: float, own: Pose | None, sip, d: Decision, latency: float) -> None:
+        if self.runlog is None:
+            return
+        t0 = self.core.t0
+        row = {"t": t - t0 if t0 is not None else t - 1e6, "robot": self.name, "role": self.role, "state": d.state,
+               "v": sip.v, "w": sip.w, "v_cmd": d.v, "w_cmd": d.w, "latency_s": latency, "reason": d.reason}
+        if t0 is None:
+            return  # nothing to plot before the start; the events record it
+        if own is not None:
+            row.update(x=own.x, y=own.y, theta=own.theta)
+        if self.truth is not None:
+            xt, yt, tht = self.truth()
+            row.update(x_true=xt, y_true=yt, theta_true=tht)
+        row.update(d.row)
+        self.runlog.write(row)
+
+    # ------------------------------------------------------------------ lifecycle
+    def wait_cycles(self, n: int, timeout_s: float) -> bool:
+        """Block (wall time) until the agent has completed ``n`` cycles in total."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.cycles >= n or self._closed, timeout_s)
+
+    def _shutdown(self, reason: str) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.core.stop(reason)
+            self.state, self.reason = "exited", reason
+            self._seq += 1
+            self.bus.publish(Message("status", self.name, self._seq, self.robot.clock.now(),
+                                     {"robot": self.name, "state": "exited", "reason": reason[:500]}))
+        except Exception:  # noqa: BLE001 - the bus may already be closed
+            log.debug("%s: could not announce the exit", self.name, exc_info=True)
+        finally:
+            self.robot.close()
+        with self._cond:
+            self._cond.notify_all()
+
+    def close(self, reason: str = "agent closed") -> None:
+        """Stop the control loop and the robot (idempotent)."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(5.0)
+        self._shutdown(reason)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+
+def _bounded(x: float, limit: float) -> float:
+    return min(max(x, -limit), limit)
+
+
+def make_core(name: str, schedule, gains: str, leader_program: LeaderProgram | None, limits: Limits = P3DX_LIMITS,
+              bearing: BearingFrame | str = BearingFrame.LEADER, dt: float = 0.1,
+              end_s: float | None = None) -> FollowerCore | LeaderCore:
+    """The core for ``name``: a LeaderCore for the schedule's group leader, else a FollowerCore."""
+    if name == schedule.group_leader:
+        return LeaderCore(name, leader_program, limits, dt, end_s=end_s)
+    return FollowerCore(name, schedule, gains, limits, bearing, dt)
+
+
+__all__ = ["AgentSettings", "RobotAgent", "make_core"]

@@ -1,0 +1,154 @@
+"""The per-cycle decisions of the agents, without threads or I/O: what to command after each SIP.
+
+:class:`FollowerCore` wraps :class:`rhlf.follower.FollowerController`: it checks that it may move (started,
+own pose initialised, every leader of the active relation fresh and not down), then steps the controller;
+otherwise it holds (commands zero) and says why. When the data become usable again it resumes from a reset
+controller (so the acceleration limits start from the robot's real speed).
+
+:class:`LeaderCore` is the group leader: the scenario's program, a trajectory file (both a
+:class:`rhlf.leader.LeaderProgram`) or teleoperation (the last ``teleop`` command from the group server, which
+must be renewed within the stale limit or the leader stops), saturated to the robot's limits.
+
+Both return a :class:`Decision`; the agent sends ``(v, w)`` and logs the rest. Time ``t`` is the team clock (s);
+``t0`` is the team time at which schedule time 0 falls (set by the group server's ``start``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from rhlf.control import Limits, P3DX_LIMITS, saturate
+from rhlf.follower import FollowerController
+from rhlf.formation import Schedule
+from rhlf.geometry import BearingFrame, Pose
+from rhlf.leader import LeaderProgram
+
+from .team_state import TeamView
+
+
+@dataclass
+class Decision:
+    """A cycle's outcome: command (m/s, rad/s), agent state, reason for holding, and the logged details."""
+
+    v: float
+    w: float
+    state: str
+    reason: str = ""
+    row: dict = field(default_factory=dict)
+
+
+class FollowerCore:
+    """One follower's cycle: hold or track (see the module docstring)."""
+
+    def __init__(self, name: str, schedule: Schedule, gains: str, limits: Limits = P3DX_LIMITS,
+                 bearing: BearingFrame | str = BearingFrame.LEADER, dt: float = 0.1) -> None:
+        self.name = name
+        self.gains = gains
+        self.limits = limits
+        self.bearing = BearingFrame(bearing)
+        self.dt = dt
+        self.controller = FollowerController(name, schedule, gains, limits, self.bearing, dt)
+        self.t0: float | None = None
+        self.stopped_reason: str | None = None
+        self._holding = True
+        self._last_cmd = (0.0, 0.0)
+
+    @property
+    def schedule(self) -> Schedule:
+        return self.controller.schedule
+
+    def set_schedule(self, schedule: Schedule) -> None:
+        """Replace the formation schedule (a formation change from the group server)."""
+        self.controller = FollowerController(self.name, schedule, self.gains, self.limits, self.bearing, self.dt)
+        self._holding = True
+
+    def leaders_at(self, t_sched: float) -> tuple[str, ...]:
+        """The leaders of the relation in force at schedule time t_sched (s)."""
+        return self.schedule.relation_at(self.name, max(t_sched, 0.0)).new.leaders
+
+    def decide(self, t: float, own: Pose | None, v_meas: float, w_meas: float, team: TeamView) -> Decision:
+        """The command for the cycle at team time t (s), given the own pose estimate (None: not initialised)."""
+        if self.stopped_reason is not None:
+            return self._hold("stopped", self.stopped_reason)
+        if self.t0 is None:
+            return self._hold("waiting", "waiting for the group server's start")
+        if own is None:
+            return self._hold("waiting", "own pose not initialised (no camera fix yet)")
+        ts = t - self.t0
+        leaders = self.leaders_at(ts)
+        problem = team.problem(leaders, t)
+        if problem is not None:
+            return self._hold("holding", problem)
+        if self._holding:
+            self.controller.reset(v_meas, w_meas)
+            self._holding = False
+        cmd = self.controller.step(ts, own, team.states_at(self.controller.leader_names, t))
+        i = cmd.info
+        self._last_cmd = (cmd.v, cmd.w)
+        row = {"e_x": float(i.error[0]), "e_y": float(i.error[1]), "e_theta": float(i.error[2]),
+               "k_x": i.gains.k_x, "k_theta": i.gains.k_theta, "k_y": i.gains.k_y, "x_d": i.desired.x,
+               "y_d": i.desired.y, "theta_d": i.desired.theta, "v_d": i.v_d, "w_d": i.w_d,
+               "decision_time_s": i.decision_time_s}
+        return Decision(cmd.v, cmd.w, "running", "", row)
+
+    def _hold(self, state: str, reason: str) -> Decision:
+        self._holding = True
+        self._last_cmd = (0.0, 0.0)
+        return Decision(0.0, 0.0, state, reason)
+
+    def stop(self, reason: str) -> None:
+        """Stop for good (until :meth:`resume`)."""
+        self.stopped_reason = reason
+
+    def resume(self) -> None:
+        self.stopped_reason = None
+
+
+class LeaderCore:
+    """The group leader's cycle: program, trajectory file or teleoperation (see the module docstring)."""
+
+    def __init__(self, name: str, program: LeaderProgram | None, limits: Limits, dt: float = 0.1,
+                 teleop_timeout_s: float = 0.5, end_s: float | None = None) -> None:
+        self.name = name
+        self.program = program
+        self.limits = limits
+        self.dt = dt
+        self.teleop_timeout_s = teleop_timeout_s
+        self.end_s = end_s if end_s is not None else (program.end if program is not None else math.inf)
+        self.t0: float | None = None
+        self.stopped_reason: str | None = None
+        self._teleop: tuple[float, float, float] | None = None   # (t, v, w)
+        self._prev = (0.0, 0.0)
+
+    def teleop(self, t: float, v: float, w: float) -> None:
+        """A teleoperation command (m/s, rad/s) received at team time t (s)."""
+        self._teleop = (t, v, w)
+
+    def decide(self, t: float, v_meas: float, w_meas: float) -> Decision:
+        if self.stopped_reason is not None:
+            self._prev = (0.0, 0.0)
+            return Decision(0.0, 0.0, "stopped", self.stopped_reason)
+        if self.t0 is None:
+            self._prev = (v_meas, w_meas)
+            return Decision(0.0, 0.0, "waiting", "waiting for the group server's start")
+        ts = t - self.t0
+        if self.program is None:
+            if self._teleop is None or t - self._teleop[0] > self.teleop_timeout_s:
+                v, w, reason = 0.0, 0.0, "no fresh teleoperation command"
+            else:
+                v, w, reason = self._teleop[1], self._teleop[2], ""
+        else:
+            if ts >= self.end_s:
+                self.stopped_reason = f"trajectory finished at {self.end_s:g} s"
+                self._prev = (0.0, 0.0)
+                return Decision(0.0, 0.0, "stopped", self.stopped_reason)
+            (v, w), reason = self.program.command(ts), ""
+        v, w, _ = saturate(v, w, *self._prev, self.dt, self.limits)
+        self._prev = (v, w)
+        return Decision(v, w, "running", reason)
+
+    def stop(self, reason: str) -> None:
+        self.stopped_reason = reason
+
+    def resume(self) -> None:
+        self.stopped_reason = None

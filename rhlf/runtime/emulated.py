@@ -1,0 +1,282 @@
+"""A whole team on the built-in emulator: robots on emulated serial links, camera, bus, agents, group server.
+
+:class:`EmulatedTeam` builds, from a :class:`~rhlf.scenario.Scenario`, an :class:`aria_link.emulator.Emulator`
+with one robot per scenario robot at its initial pose (the group leader an AmigoBot, the followers P3-DX
+unless told otherwise), each on its own in-process serial endpoint ``emu://...`` reached through pyserial
+and the real ARCOS protocol by an :class:`aria_link.client.robot.Robot`; the emulated ceiling camera on the
+world's true poses; an in-process team bus; one :class:`~rhlf.runtime.agent.RobotAgent` per robot and the
+:class:`~rhlf.runtime.server.GroupServer`.
+
+Virtual time in lock-step (:meth:`EmulatedTeam.run`): per SIP cycle the server steps (camera fixes, formation,
+start, team snapshot), the emulator advances exactly one SIP cycle (every robot sends one SIP), and the driver
+waits until every agent has handled its SIP and written its command (which the emulator applies at the same
+virtual time). A SIP destroyed by a link fault is recognised (the client has read every byte the robot sent
+and made no SIP of them) and excused, so the followers do not wait for it. The outcome does not depend on
+thread timing, and the run goes as fast as the computer allows.
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+from aria_link.clock import VirtualClock
+from aria_link.client.robot import Robot
+from aria_link.emulator import Emulator, RobotSpec
+from aria_link.emulator.camera import CeilingCamera, FieldOfView
+
+from rhlf.control import P3DX_LIMITS, Limits
+from rhlf.geometry import BearingFrame
+from rhlf.leader import LeaderProgram
+from rhlf.scenario import Scenario
+
+from .agent import AgentSettings, RobotAgent, make_core
+from .bus import InProcessBus, InProcessHub
+from .runlog import RunLog
+from .server import Fix, GroupServer
+
+log = logging.getLogger(__name__)
+
+_instance = itertools.count(1)
+#: Virtual time (s) by which every emulated robot has connected; the run starts from there.
+SETTLE_S = 2.0
+
+
+@dataclass
+class CameraSettings:
+    """The emulated ceiling camera (Hz, s, m, rad)."""
+
+    frame_rate_hz: float = 5.0
+    latency_s: float = 0.2
+    noise_std_m: float = 0.005
+    noise_std_rad: float = math.radians(0.5)
+    outlier_fraction: float = 0.0
+    seed: int = 1
+
+
+@dataclass
+class TeamSettings:
+    """Everything an emulated run needs besides the scenario."""
+
+    gains: str = "paper"
+    bearing: BearingFrame | None = None
+    profiles: Mapping[str, str] = field(default_factory=dict)
+    """Robot name -> profile (default: amigo-sh for the group leader, p3dx-sh for the followers)."""
+    faults: Mapping[str, str] = field(default_factory=dict)
+    """Robot name -> emulator fault spec for its link (e.g. ``corrupt=0.01``)."""
+    seed: int = 1
+    camera: CameraSettings = field(default_factory=CameraSettings)
+    stale_after_s: float = 0.5
+    lost_after_s: float = 2.0
+    leader_program: LeaderProgram | None = None
+    """Default: the scenario's program."""
+    limits: Limits = P3DX_LIMITS
+    lockstep_wait_s: float = 0.5
+
+
+@dataclass
+class RunOutcome:
+    """What happened: schedule duration reached (s of schedule time), wall time (s), events and stops."""
+
+    t_end: float
+    wall_s: float
+    interrupted: bool = False
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    """(team time s, robot, text) from the server and every agent."""
+    lost: list[str] = field(default_factory=list)
+
+
+class EmulatedTeam:
+    """A scenario's team on the emulator (see the module docstring). Use as a context manager."""
+
+    def __init__(self, scenario: Scenario, settings: TeamSettings | None = None, runlog: RunLog | None = None) -> None:
+        self.scenario = scenario
+        self.settings = s = settings or TeamSettings()
+        self.runlog = runlog
+        self.clock = VirtualClock()
+        prefix = f"rhlf{next(_instance)}-{id(self):x}-"
+        specs = []
+        for name, pose in scenario.robots.items():
+            profile = s.profiles.get(name, "amigo-sh" if name == scenario.group_leader else "p3dx-sh")
+            specs.append(RobotSpec(profile, name=name, pose=(pose.x, pose.y, pose.theta), faults=s.faults.get(name)))
+        self.emulator = Emulator(specs, "inproc", clock=self.clock, seed=s.seed, inproc_prefix=prefix)
+        self.camera = CeilingCamera(self.emulator.true_poses, clock=self.clock.now,
+                                    field_of_view=FieldOfView(-100.0, 100.0, -100.0, 100.0),
+                                    frame_rate_hz=s.camera.frame_rate_hz, latency_s=s.camera.latency_s,
+                                    noise_std_m=s.camera.noise_std_m, noise_std_rad=s.camera.noise_std_rad,
+                                    outlier_fraction=s.camera.outlier_fraction, seed=s.camera.seed)
+        self.hub = InProcessHub()
+        self.server = GroupServer("server", InProcessBus(self.hub), scenario.schedule, self.clock.now,
+                                  lost_after_s=s.lost_after_s, camera_poll=self._camera_fixes,
+                                  start_delay_s=scenario.dt)
+        self.robots: dict[str, Robot] = {}
+        self.agents: dict[str, RobotAgent] = {}
+        self.lost_sips: dict[str, int] = {}
+        """SIPs destroyed on each robot's link (recognised by the lock-step)."""
+        self._connect()
+
+    # ------------------------------------------------------------------ set-up
+    def _camera_fixes(self, now: float) -> list[Fix]:
+        return [Fix(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, f.std_m, f.std_rad)
+                for f in self.camera.poll(now)]
+
+    def _connect(self) -> None:
+        """Open every robot's client while the virtual clock moves (the handshake needs the robot's replies)."""
+        errors: dict[str, BaseException] = {}
+        urls = self.emulator.urls
+
+        def connect(name: str) -> None:
+            try:
+                self.robots[name] = Robot.connect(urls[name], clock=self.clock, name=name, handle_signals=False,
+                                                  profile=self.settings.profiles.get(name))
+            except BaseException as exc:  # noqa: BLE001 - reported below
+                errors[name] = exc
+
+        threads = [threading.Thread(target=connect, args=(n,), daemon=True) for n in urls]
+        for th in threads:
+            th.start()
+        deadline = time.monotonic() + 30.0
+        while any(th.is_alive() for th in threads):
+            if time.monotonic() > deadline:
+                raise TimeoutError("emulated robots did not finish the handshake within 30 s")
+            self.emulator.advance(0.01)
+            for th in threads:
+                th.join(0.0005)
+        if errors:
+            self.close()
+            name, exc = next(iter(errors.items()))
+            raise RuntimeError(f"could not connect to emulated robot {name}: {exc}") from exc
+        # The handshakes end at thread-timing-dependent virtual times: go on to a fixed instant so that what
+        # follows (camera frames, start, control) does not depend on them.
+        settle = max(SETTLE_S, math.ceil(self.clock.now() + 0.5))
+        while self.clock.now() < settle - 1e-9:
+            before = {n: r.stats.sips for n, r in self.robots.items()}
+            self.emulator.advance(min(self._to_next_sip(), settle - self.clock.now()))
+            deadline = time.monotonic() + 2.0
+            for n, r in self.robots.items():
+                while r.stats.sips == before[n] and r.stats.bytes_in < self.emulator[n].channel.stats.bytes_down \
+                        and time.monotonic() < deadline:
+                    time.sleep(0.0002)
+        s = self.settings
+        settings = AgentSettings(stale_after_s=s.stale_after_s, dt=self.scenario.dt, server_id=self.server.id,
+                                 lockstep_wait_s=s.lockstep_wait_s)
+        program = s.leader_program if s.leader_program is not None else self.scenario.leader
+        for name in self.scenario.robots:
+            core = make_core(name, self.scenario.schedule, s.gains, program, s.limits,
+                             s.bearing or self.scenario.bearing, self.scenario.dt, end_s=self.scenario.duration)
+            truth = (lambda n=name: self.emulator[n].true_pose)
+            self.agents[name] = RobotAgent(name, self.robots[name], InProcessBus(self.hub), core, settings,
+                                           self.runlog, truth)
+
+    # ------------------------------------------------------------------ lock-step
+    def _sip_lost(self, name: str, expected_bytes: int, sips_before: int) -> bool:
+        """True when robot ``name``'s client has read every byte sent so far and made no new SIP of them (so the
+        SIP was destroyed on the link)."""
+        st = self.robots[name].stats
+        return st.bytes_in >= expected_bytes and st.sips == sips_before
+
+    def _to_next_sip(self) -> float:
+        """Time (s) from now to the next SIP of the robots (one cycle if none is streaming), so that every
+        advance ends exactly on a SIP instant and the clients read their SIPs at that very time."""
+        now = self.clock.now()
+        due = min((r.firmware.next_sip_s for r in self.emulator.robots), default=math.inf)
+        dt = due - now
+        return dt if math.isfinite(dt) and dt > 1e-9 else self.emulator.cycle_s
+
+    def step(self) -> float:
+        """One lock-step SIP cycle; returns the team time after it (s)."""
+        self.server.step()
+        marks = {n: a.cycles for n, a in self.agents.items()}
+        sips = {n: r.stats.sips for n, r in self.robots.items()}
+        t = self.emulator.advance(self._to_next_sip())
+        waiting = {n for n, a in self.agents.items() if not a.closed and self.emulator[n].channel.plugged}
+        expected = {n: self.emulator[n].channel.stats.bytes_down for n in waiting}
+        deadline = time.monotonic() + 5.0
+        lost_since: dict[str, float] = {}
+        while waiting:
+            for n in list(waiting):
+                a = self.agents[n]
+                if a.cycles > marks[n] or a.closed:
+                    waiting.discard(n)
+                elif self._sip_lost(n, expected[n], sips[n]):
+                    first = lost_since.setdefault(n, time.monotonic())
+                    if time.monotonic() - first > 0.002:    # everything read, still no SIP: it was destroyed
+                        waiting.discard(n)
+                        self.lost_sips[n] = self.lost_sips.get(n, 0) + 1
+                        for other in self.agents.values():
+                            other.team.excuse(n, t)
+                else:
+                    lost_since.pop(n, None)
+            if waiting:
+                if time.monotonic() > deadline:
+                    log.warning("lock-step: no reply from %s within 5 s at t=%.1f s", sorted(waiting), t)
+                    break
+                n = next(iter(waiting))
+                self.agents[n].wait_cycles(marks[n] + 1, 0.0005)
+        return t
+
+    def run(self, duration_s: float | None = None, progress: Callable[[float, float], None] | None = None,
+            stop: threading.Event | None = None, max_start_s: float = 10.0) -> RunOutcome:
+        """Run in lock-step until ``duration_s`` of schedule time (default the scenario's) has passed.
+
+        ``progress(t_schedule, duration)`` is called about once a simulated second; ``stop`` ends early.
+        """
+        duration = self.scenario.duration if duration_s is None else duration_s
+        wall0 = time.perf_counter()
+        t = self.clock.now()
+        give_up = t + max_start_s
+        interrupted = False
+        next_report = 0.0
+        while True:
+            if stop is not None and stop.is_set():
+                interrupted = True
+                break
+            t = self.step()
+            t0 = self.server.t0
+            if t0 is None:
+                if t > give_up:
+                    raise RuntimeError(f"the team did not start within {max_start_s} s: robots without a posture: "
+                                       f"{[r for r in self.scenario.robots if r not in self.server.last_seen]}")
+                continue
+            ts = t - t0
+            if progress is not None and ts >= next_report:
+                progress(ts, duration)
+                next_report = ts + 1.0
+            if ts >= duration - 1e-9:
+                break
+        outcome = RunOutcome(t_end=(t - self.server.t0) if self.server.t0 is not None else 0.0,
+                             wall_s=time.perf_counter() - wall0, interrupted=interrupted)
+        outcome.events = sorted(list(self.server.lost_events)
+                                + [(te, n, text) for n, a in self.agents.items() for te, text in a.events])
+        outcome.lost = sorted({r for _, r, what in self.server.lost_events if what.startswith("lost")})
+        return outcome
+
+    # ------------------------------------------------------------------ teardown
+    def close(self) -> None:
+        """Close every agent (stopping its robot), then the emulator."""
+        for a in self.agents.values():
+            a.close("run finished")
+        for r in self.robots.values():
+            r.close()
+        self.emulator.close()
+        for b in [self.server.bus]:
+            b.close()
+
+    def __enter__(self) -> "EmulatedTeam":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def unplug(team: EmulatedTeam, robot: str) -> None:
+    """Fault for tests and demos: pull robot's serial cable (the emulated port disappears)."""
+    with team.emulator.world.lock:
+        team.emulator[robot].channel.unplug()
+
+
+__all__ = ["CameraSettings", "EmulatedTeam", "RunOutcome", "TeamSettings", "unplug"]

@@ -1,0 +1,128 @@
+"""What an agent knows about the other robots: their latest postures from the bus, how old they are, their states.
+
+:class:`TeamView` is fed by the bus callbacks (posture and status messages, already validated and authorised)
+and read by the control loop. A posture is *fresh* when its estimate time is at most ``stale_after_s`` older
+than the reader's time; a robot whose agent says ``stopped``, ``link_lost`` or ``exited`` is *down* whatever the
+age of its last posture. Postures are extrapolated to the reader's time along the robot's reported (v, ω) arc,
+so a follower sees its leader "now" rather than when the leader's SIP arrived.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Iterable, Mapping
+
+from rhlf.control import arc_step
+from rhlf.desired import RobotState
+from rhlf.geometry import Pose
+
+from .messages import Message
+
+#: Agent states in which a robot does not move and will not until told (its followers must stop).
+DOWN_STATES = frozenset({"stopped", "link_lost", "exited"})
+
+
+@dataclass(frozen=True)
+class PostureRecord:
+    """The latest posture of one robot: estimate time (s), pose (m, rad), v (m/s), ω (rad/s), its agent's state."""
+
+    robot: str
+    t_pose: float
+    pose: Pose
+    v: float
+    w: float
+    state: str
+    seq: int
+
+    def state_at(self, t: float, max_extrapolation_s: float) -> RobotState:
+        """The robot's state extrapolated to time t (s), by at most ``max_extrapolation_s`` (s)."""
+        dt = min(max(t - self.t_pose, 0.0), max_extrapolation_s)
+        pose = arc_step(self.pose, self.v, self.w, dt) if dt > 0 else self.pose
+        return RobotState(pose, self.v, self.w)
+
+
+class TeamView:
+    """Latest postures and states of the other robots (thread-safe)."""
+
+    def __init__(self, stale_after_s: float) -> None:
+        self.stale_after_s = stale_after_s
+        self._postures: dict[str, PostureRecord] = {}
+        self._states: dict[str, tuple[str, str]] = {}
+        self._excused: dict[str, float] = {}
+        self._lock = threading.Condition()
+
+    def on_posture(self, msg: Message) -> None:
+        b = msg.body
+        rec = PostureRecord(b["robot"], float(b["t_pose"]), Pose(b["x"], b["y"], b["theta"]), float(b["v"]),
+                            float(b["w"]), b["state"], msg.seq)
+        with self._lock:
+            old = self._postures.get(rec.robot)
+            if old is not None and (rec.t_pose < old.t_pose or (rec.t_pose == old.t_pose and rec.seq <= old.seq)):
+                return  # duplicate or out of date
+            self._postures[rec.robot] = rec
+            self._states[rec.robot] = (rec.state, "")
+            self._lock.notify_all()
+
+    def on_status(self, msg: Message) -> None:
+        with self._lock:
+            self._states[msg.body["robot"]] = (msg.body["state"], msg.body.get("reason", ""))
+            self._lock.notify_all()
+
+    def posture(self, robot: str) -> PostureRecord | None:
+        with self._lock:
+            return self._postures.get(robot)
+
+    def state(self, robot: str) -> tuple[str, str] | None:
+        """(state, reason) last reported by the robot's agent, or None."""
+        with self._lock:
+            return self._states.get(robot)
+
+    def problem(self, robots: Iterable[str], t: float) -> str | None:
+        """Why the robots' data cannot be used at time t (s): missing, stale or down; None if all is well."""
+        with self._lock:
+            for r in robots:
+                st = self._states.get(r)
+                if st is not None and st[0] in DOWN_STATES:
+                    return f"leader {r} is {st[0]}" + (f" ({st[1]})" if st[1] else "")
+                p = self._postures.get(r)
+                if p is None:
+                    return f"no posture of leader {r} yet"
+                age = t - p.t_pose
+                if age > self.stale_after_s + 1e-9:
+                    return f"posture of leader {r} is {age:.2f} s old (limit {self.stale_after_s:g} s)"
+        return None
+
+    def states_at(self, robots: Iterable[str], t: float) -> Mapping[str, RobotState]:
+        """The robots' states extrapolated to time t (s), for those with a posture."""
+        with self._lock:
+            recs = [self._postures[r] for r in robots if r in self._postures]
+        return {p.robot: p.state_at(t, self.stale_after_s) for p in recs}
+
+    def excuse(self, robot: str, t: float) -> None:
+        """Say that ``robot`` will publish no posture for time t (s) (its SIP was lost): stop waiting for it."""
+        with self._lock:
+            self._excused[robot] = max(t, self._excused.get(robot, -math.inf))
+            self._lock.notify_all()
+
+    def wait_fresh(self, robots: Iterable[str], t: float, timeout_s: float, on_time_s: float = math.inf) -> bool:
+        """Block (wall time, at most ``timeout_s``) until every robot has a posture of time >= t (s), is down,
+        is excused for t, or was already late: its newest posture is older than ``on_time_s`` before t."""
+        names = tuple(robots)
+
+        def ready() -> bool:
+            for r in names:
+                st = self._states.get(r)
+                if st is not None and st[0] in DOWN_STATES:
+                    continue
+                if self._excused.get(r, -math.inf) >= t - 1e-9:
+                    continue
+                p = self._postures.get(r)
+                if p is None or t - p.t_pose > on_time_s + 1e-9:
+                    continue
+                if p.t_pose < t - 1e-9:
+                    return False
+            return True
+
+        with self._lock:
+            return self._lock.wait_for(ready, timeout_s)
