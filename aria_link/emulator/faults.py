@@ -163,13 +163,13 @@ class FaultSpec:
                 for d in targets:
                     dirs[d]["delay_s"], dirs[d]["jitter_s"] = delay, jitter
             elif key == "stall":
-                sched = Schedule.parse(value)
+                sched = _schedule(item, value)
                 for d in targets:
                     stalls[d].append(sched)
             elif key == "unplug":
                 if len(targets) != 2:
                     raise FaultSpecError(f"fault item {item!r}: unplug takes both directions (no up./down.)")
-                unplugs.append(Schedule.parse(value))
+                unplugs.append(_schedule(item, value))
             elif key == "seed":
                 try:
                     seed = int(value)
@@ -197,6 +197,13 @@ class FaultSpec:
         if self.seed is not None:
             items.append(f"seed={self.seed}")
         return ",".join(items)
+
+
+def _schedule(item: str, value: str) -> Schedule:
+    try:
+        return Schedule.parse(value)
+    except FaultSpecError as exc:
+        raise FaultSpecError(f"fault item {item!r}: {exc}") from None
 
 
 @dataclass
