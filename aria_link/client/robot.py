@@ -244,6 +244,7 @@ class Robot:
         if self._handle_signals:
             safety.install_signal_handlers()
         safety.register(self)
+        self._events.clear()  # nobody can have listened to the first connection yet
         self._keeper = threading.Thread(target=self._keeper_main, name=f"aria-keeper {self.name}", daemon=True)
         self._keeper.start()
 
