@@ -36,19 +36,31 @@ def paper_costs(e0, v_d: float, w_d: float, k_x: np.ndarray, k_theta: np.ndarray
     """
     steps = int(round(horizon_s / dt))
     shape = np.broadcast(k_x, k_theta).shape
-    ex = np.full(shape, float(e0[0]))
-    ey = np.full(shape, float(e0[1]))
-    eth = np.full(shape, float(e0[2]))
+    e0x, e0y, e0t = float(e0[0]), float(e0[1]), float(e0[2])
     qx, qy, qt = (qi * dt for qi in q)
-    cost = np.zeros(shape)
-    hkx, hkt, hvd = dt * k_x, dt * k_theta, dt * v_d
-    for _ in range(steps):
-        cost += qx * ex * ex + qy * ey * ey + qt * eth * eth
+    cost0 = qx * e0x * e0x + qy * e0y * e0y + qt * e0t * e0t      # same for every candidate
+    hvd, hwd = dt * v_d, dt * w_d
+    decay_x, decay_t = 1.0 - dt * np.asarray(k_x, float), 1.0 - dt * np.asarray(k_theta, float)
+    hkt = dt * np.asarray(k_theta, float)
+    # first Euler step from the common initial error: scalar sin and sinc
+    s0 = np.sin(e0t)
+    corr = hvd * e0y * (s0 / e0t if e0t != 0.0 else 1.0)
+    hw = hwd + hkt * e0t + corr
+    ex, ey, eth = e0x * decay_x + e0y * hw, (e0y + hvd * s0) - e0x * hw, e0t * decay_t - corr
+    ex, ey, eth = (np.broadcast_to(a, shape) for a in (ex, ey, eth))
+    sx = np.zeros(shape)
+    sy = np.zeros(shape)
+    st = np.zeros(shape)
+    for _ in range(steps - 1):
+        sx += ex * ex
+        sy += ey * ey
+        st += eth * eth
         s = np.sin(eth)
-        corr = hvd * ey * _sinc(eth)              # h·v_d·e_y·sin(e_θ)/e_θ
-        hw = dt * w_d + hkt * eth + corr          # h·ω
-        ex, ey, eth = ex - hkx * ex + ey * hw, ey + hvd * s - ex * hw, eth - hkt * eth - corr
-    return cost + 0.5 * (ex * ex + ey * ey + eth * eth)
+        corr = (hvd * ey) * np.divide(s, eth, out=np.ones(shape), where=eth != 0.0)   # h·v_d·e_y·sinc(e_θ)
+        hw = hkt * eth + corr
+        hw += hwd                                                                   # h·ω
+        ex, ey, eth = ex * decay_x + ey * hw, ey + hvd * s - ex * hw, eth * decay_t - corr
+    return cost0 + qx * sx + qy * sy + qt * st + 0.5 * (ex * ex + ey * ey + eth * eth)
 
 
 @dataclass(frozen=True)
