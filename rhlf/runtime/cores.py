@@ -138,7 +138,7 @@ class LeaderCore:
             else:
                 v, w, reason = self._teleop[1], self._teleop[2], ""
         else:
-            if ts >= self.end_s:
+            if ts > self.end_s + 1e-9:
                 self.stopped_reason = f"trajectory finished at {self.end_s:g} s"
                 self._prev = (0.0, 0.0)
                 return Decision(0.0, 0.0, "stopped", self.stopped_reason)

@@ -231,23 +231,26 @@ class EmulatedTeam:
         give_up = t + max_start_s
         interrupted = False
         next_report = 0.0
-        while True:
-            if stop is not None and stop.is_set():
-                interrupted = True
-                break
-            t = self.step()
-            t0 = self.server.t0
-            if t0 is None:
-                if t > give_up:
-                    raise RuntimeError(f"the team did not start within {max_start_s} s: robots without a posture: "
-                                       f"{[r for r in self.scenario.robots if r not in self.server.last_seen]}")
-                continue
-            ts = t - t0
-            if progress is not None and ts >= next_report:
-                progress(ts, duration)
-                next_report = ts + 1.0
-            if ts >= duration - 1e-9:
-                break
+        try:
+            while True:
+                if stop is not None and stop.is_set():
+                    interrupted = True
+                    break
+                t = self.step()
+                t0 = self.server.t0
+                if t0 is None:
+                    if t > give_up:
+                        raise RuntimeError(f"the team did not start within {max_start_s} s: robots without a "
+                                           f"posture: {[r for r in self.scenario.robots if r not in self.server.last_seen]}")
+                    continue
+                ts = t - t0
+                if progress is not None and ts >= next_report:
+                    progress(ts, duration)
+                    next_report = ts + 1.0
+                if ts >= duration - 1e-9:
+                    break
+        except KeyboardInterrupt:
+            interrupted = True       # Ctrl-C: stop here, keep what was logged, report it
         outcome = RunOutcome(t_end=(t - self.server.t0) if self.server.t0 is not None else 0.0,
                              wall_s=time.perf_counter() - wall0, interrupted=interrupted)
         outcome.events = sorted(list(self.server.lost_events)

@@ -1,0 +1,59 @@
+"""``rhlf demo``: the paper's three formation experiments on emulated robots over the real protocol."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from rhlf.runtime.demo import format_report, paper_experiments, run_demo
+
+
+def register(subparsers) -> None:
+    """Add the ``demo`` subcommand."""
+    p = subparsers.add_parser(
+        "demo", help="run the paper's three formation experiments on emulated robots",
+        description="Start an emulated AmigoBot leader and two emulated P3-DX followers, each on its own emulated "
+                    "serial link through the ARCOS protocol, with the emulated ceiling camera, the pose estimators, "
+                    "the team bus and the group server, and run the paper's experiments in virtual time: "
+                    "A (collateral -> sequential, constant gains), B (the same with receding-horizon gains), "
+                    "C (formation backwards with receding-horizon gains). Prints a summary table and writes "
+                    "per-run CSV logs, summary.json and PNG figures to --out.")
+    p.add_argument("--gains", choices=("paper", "fast"), default="paper",
+                   help="receding-horizon mode of experiments B and C: 'paper' (Section 2.4 as printed, default) "
+                        "or 'fast' (this project's design)")
+    p.add_argument("--out", default="rhlf-demo", metavar="DIR", help="output folder (default: ./rhlf-demo)")
+    p.add_argument("--only", default="ABC", metavar="KEYS", help="run only these experiments, e.g. --only AC")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="shorten every run to S seconds of schedule time (default: the scenarios' own)")
+    p.add_argument("--no-plots", action="store_true", help="do not draw figures")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("-v", "--verbose", action="store_true", help="log what the agents and the server do")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``rhlf demo``."""
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    keys = "".join(k for k in args.only.upper() if k in "ABC")
+    if not keys:
+        print("rhlf demo: --only needs some of A, B, C", file=sys.stderr)
+        return 2
+    if args.duration is not None and not args.duration > 0:
+        print("rhlf demo: --duration must be > 0", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    names = ", ".join(f"{e.key} ({e.scenario}, {e.gains})" for e in paper_experiments(args.gains) if e.key in keys)
+    print(f"rhlf demo: experiments {names}; output in {out}", file=sys.stderr)
+    t0 = time.perf_counter()
+    results = []
+    try:
+        results = run_demo(out, args.gains, args.duration, keys, plots=not args.no_plots,
+                           stream=None if args.quiet else sys.stderr)
+    except KeyboardInterrupt:
+        print(f"\nrhlf demo: interrupted; logs so far are in {out}", file=sys.stderr)
+        return 130
+    print(format_report(results, out, time.perf_counter() - t0))
+    return 0
