@@ -13,6 +13,7 @@ import sys
 #: Modules (in package ``aria_tools``) that each register one subcommand.
 SUBCOMMANDS = (
     "rhlf_simulate",
+    "rhlf_demo",
 )
 
 
