@@ -237,8 +237,18 @@ class DiffDrive:
         """Advance the model by ``dt`` s (split into sub-steps of at most MAX_SUBSTEP_S)."""
         while dt > 1e-12:
             h = min(dt, MAX_SUBSTEP_S)
+            if dt > h and self._cruising():
+                h = dt  # constant velocities: one exact arc is exact for any length
             self._substep(h)
             dt -= h
+
+    def _cruising(self) -> bool:
+        """Velocity modes at their setpoints, no noise and no walls: nothing changes along the way."""
+        if self.trans_mode != "vel" or self.rot_mode != "vel" or self.collides is not None or self.noise.active:
+            return False
+        if not self.enabled:
+            return self.v == 0.0 and self.w == 0.0
+        return self.v == self.v_target and self.w == self.w_target
 
     def _desired(self) -> tuple[float, float]:
         lim = self.limits
