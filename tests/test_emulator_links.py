@@ -201,16 +201,14 @@ def test_unplug_and_replug_a_pty_behind_a_stable_link(tmp_path):
         script = Script(link)
         script.handshake()
         script.sips(2)
-        with emu.world.lock:
-            emu["plug"].channel.unplug()
+        emu["plug"].unplug()
         assert not os.path.exists(link)
         with pytest.raises(serial.SerialException):
             deadline = time.monotonic() + 5
             while time.monotonic() < deadline:
                 script.pump()
         script.close()
-        with emu.world.lock:
-            emu["plug"].channel.replug()
+        emu["plug"].replug()
         again = Script(link)  # the same name works again
         again.send(C.PULSE)
         assert isinstance(again.wait_for(lambda r: True), MotorSip)  # the robot stayed open meanwhile

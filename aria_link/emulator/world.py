@@ -87,6 +87,16 @@ class EmulatedRobot:
             raise ValueError(f"robot {self.name!r} has no endpoint")
         return self.endpoint.url
 
+    def unplug(self) -> None:
+        """Pull the robot's cable: its endpoint goes away (the pty closes, the socket stops listening)."""
+        with self.world.lock:
+            self.channel.unplug()
+
+    def replug(self) -> None:
+        """Plug it back in (a pty comes back under a new device name, or the same ``link`` symlink)."""
+        with self.world.lock:
+            self.channel.replug()
+
     def set_pose(self, x: float, y: float, th: float) -> None:
         """Move the robot (its true pose, m and rad) without touching its odometry (a kidnapping)."""
         with self.world.lock:
