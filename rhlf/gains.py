@@ -192,6 +192,7 @@ class FastGains:
     def __post_init__(self) -> None:
         third = self.ktheta_values if self.zeta_values is None else self.zeta_values
         self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, third)), float).T
+        self._candidate_ky = self._grid[1]
 
     def candidates(self, v_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (k_x, k_y, k_θ) arrays at desired speed v_d (m/s).
@@ -228,15 +229,18 @@ class FastGains:
     def admissible(self, ctx: GainContext) -> np.ndarray:
         """Mask of candidates allowed by the Lyapunov rule (all, after a relation change).
 
-        Multiple-Lyapunov-function argument: let V_ref be V_{k_y}(e) when k_y was last set. Between changes
-        V̇ ≤ 0, so V ≤ V_ref. A new k_y' is allowed only if V_{k_y'}(e) ≤ V_ref, so the values of V at the
-        switching instants never increase and V stays below its value at the start of the relation.
+        Multiple-Lyapunov-function argument: let V_ref be V_{k_y}(e) when k_y was last set. A new k_y' is allowed
+        only if V_{k_y'}(e) ≤ max(V_{k_y}(e), V_ref): the switch never raises V at the switching instant, and
+        a lower k_y (which raises e_θ²/(2k_y)) may only spend what V has fallen since the last switch. Between
+        switches V̇ = −k_x e_x² − (k_θ/k_y) e_θ² ≤ 0 (unsaturated, feasible desired motion), so V along the
+        switched closed loop never exceeds its value at the start of the relation.
         """
-        ky = self._grid[1]
+        ky = self._candidate_ky
         if self._ky is None or ctx.relation_changed or not self.lyapunov_rule:
             return np.ones(ky.shape, bool)
-        v_new = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2) + 0.5 * ctx.e[2] ** 2 / ky
-        return (ky == self._ky) | (v_new <= self._v_ref)
+        sq = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2)
+        bound = max(sq + 0.5 * ctx.e[2] ** 2 / self._ky, self._v_ref)
+        return (ky == self._ky) | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound)
 
     def costs(self, ctx: GainContext) -> np.ndarray:
         """Predicted cost of every candidate (inf where not admissible)."""

@@ -70,7 +70,8 @@ def test_sampled_predictor_is_exact_for_the_sampled_plant():
 
 
 def test_fast_mode_k_y_changes_never_raise_the_lyapunov_function():
-    """At every change of k_y (outside relation changes) V with the new k_y is at most V at the last change."""
+    """At every change of k_y (no relation change in 20 s) V with the new k_y is not above V with the old one
+    at that instant, or not above V at the last change (a lower k_y only spends what V has fallen)."""
     res = simulate(load_scenario("switch"), "fast", duration=20.0)
     for log in res.logs.values():
         a = log.arrays()
@@ -79,11 +80,11 @@ def test_fast_mode_k_y_changes_never_raise_the_lyapunov_function():
         changes = 0
         for k in range(len(ky)):
             if k == 0 or ky[k] != ky[k - 1]:
-                v_now = lyapunov(a["e"][k], ky[k])
+                v_new = lyapunov(a["e"][k], ky[k])
                 if v_ref is not None:
-                    assert v_now <= v_ref + 1e-12
+                    assert v_new <= max(lyapunov(a["e"][k], ky[k - 1]), v_ref) + 1e-12
                     changes += 1
-                v_ref = v_now
+                v_ref = v_new
         assert changes >= 1                         # the receding horizon does retune k_y
 
 
