@@ -118,7 +118,7 @@ def test_hostbaud_switch_and_restore_on_close():
         finally:
             robot.close()
         assert link.baud == 9600  # restored before the port was closed
-        assert er.firmware.baud == 9600  # the robot went back to its default after CLOSE
+        assert wait_until(lambda: er.firmware.baud == 9600, 5)  # the robot's default again after CLOSE
 
 
 def test_hostbaud_not_on_tcp():

@@ -212,3 +212,20 @@ def test_noisy_link_no_false_command(kind, tmp_path):
         assert stats.sips > 30  # SIPs still get through (a ~55-byte SIP survives 2 % bad bytes 1 time in 3)
         assert stats.bad_checksum > 0  # the faults really happened
         assert er.firmware.stats.malformed + er.firmware.stats.packets > 0
+
+
+def test_short_stall_is_stale_not_lost():
+    # the robot->client direction passes nothing for 1 s, 3 s after the link came up
+    with emulated("pty", virtual=True, speed=10, faults="down.stall=1.0@3") as (emu, er, clock):
+        with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
+            events: list = []
+            robot.add_link_listener(lambda s, r: events.append(s))
+            t0 = clock.now()
+            while clock.now() < t0 + 6.0:
+                try:
+                    robot.wait_for_sip(0.3)
+                except SipTimeout:
+                    pass
+            assert LinkState.STALE in events
+            assert events[-1] is LinkState.CONNECTED
+            assert robot.stats.link_losses == 0 and robot.stats.reconnect_attempts == 0

@@ -53,9 +53,9 @@ def drive_for(robot, v: float, w: float, duration: float) -> tuple[float, float]
         try:
             robot.wait_for_sip(1.0)
         except SipTimeout:
-            if robot.link_state is not LinkState.CONNECTED:
+            if robot.link_state in (LinkState.LOST, LinkState.CLOSED):
                 print(f"aria-drive: link {robot.link_state.value}: {robot.link_reason}", file=sys.stderr)
-        if robot.link_state is LinkState.CONNECTED:
+        if robot.link_state in (LinkState.CONNECTED, LinkState.STALE):
             sent = robot.set_velocity(v, w)
     robot.stop()
     return sent
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"aria-drive: {exc}", file=sys.stderr)
                 return 1
             finally:
-                if robot.link_state is LinkState.CONNECTED:
+                if robot.link_state in (LinkState.CONNECTED, LinkState.STALE):
                     robot.stop()
             final = robot.state
         if args.json:

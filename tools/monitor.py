@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                     state = robot.wait_for_sip(2.0)
                 except SipTimeout:
                     state = None
-                    if robot.link_state is not LinkState.CONNECTED:
+                    if robot.link_state in (LinkState.LOST, LinkState.CLOSED):
                         print(f"aria-monitor: link {robot.link_state.value}: {robot.link_reason}", file=sys.stderr)
                 except RobotClosed as exc:
                     print(f"aria-monitor: {exc}", file=sys.stderr)

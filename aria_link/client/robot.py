@@ -51,6 +51,7 @@ SipListener = Callable[[RobotState], None]
 LinkListener = Callable[[LinkState, str], None]
 
 _PULSE = encode_command(Command.PULSE)
+_UP = (LinkState.CONNECTED, LinkState.STALE)
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,8 @@ class Robot:
                  clock: Clock | None = None, command_timeout: float | None = 0.6, autobaud: bool = False,
                  switch_baud: bool = True, params_dir: str | Path | None = None,
                  capture: str | Path | CaptureWriter | None = None, reconnect: bool = True,
-                 link_timeout: float = 1.0, heartbeat: float = 0.5, refresh: float = 0.5,
+                 link_timeout: float = 2.0, stale_timeout: float = 0.5, heartbeat: float = 0.5,
+                 refresh: float = 0.5,
                  backoff: tuple[float, float] = (0.2, 5.0), max_reconnect_attempts: int | None = None,
                  handshake: HandshakeOptions | None = None, read_timeout: float = 0.02,
                  handle_signals: bool = True, name: str | None = None) -> None:
@@ -108,6 +110,7 @@ class Robot:
         if command_timeout is not None:
             _positive("command_timeout", command_timeout)
         _positive("link_timeout", link_timeout)
+        _positive("stale_timeout", stale_timeout)
         _positive("heartbeat", heartbeat)
         _positive("refresh", refresh)
         if (not isinstance(backoff, tuple) or len(backoff) != 2 or not all(
@@ -127,6 +130,7 @@ class Robot:
         self._switch_baud = bool(switch_baud)
         self._reconnect = bool(reconnect)
         self.link_timeout = float(link_timeout)
+        self.stale_timeout = min(float(stale_timeout), self.link_timeout)
         self.heartbeat = float(heartbeat)
         self._backoff = (float(backoff[0]), float(backoff[1]))
         self._max_attempts = max_reconnect_attempts
@@ -191,7 +195,8 @@ class Robot:
         every timestamp and timeout; ``command_timeout`` (s, None disables): zero velocity when the
         application stops sending velocity commands. Further options (keyword only): ``autobaud``,
         ``switch_baud``, ``params_dir``, ``capture`` (path or CaptureWriter), ``reconnect``,
-        ``link_timeout`` (s without a SIP that counts as link loss), ``heartbeat`` (s), ``refresh`` (s),
+        ``link_timeout`` (s without a SIP that counts as link loss, default 2), ``stale_timeout`` (s without
+        a SIP after which :attr:`link_state` says STALE, default 0.5), ``heartbeat`` (s), ``refresh`` (s),
         ``backoff`` ((first, longest) s), ``max_reconnect_attempts``, ``handshake``
         (:class:`HandshakeOptions`), ``read_timeout``, ``handle_signals``, ``name``.
 
@@ -349,6 +354,10 @@ class Robot:
                 self._sip_seq += 1
                 self._last_sip_t = t
                 self._cond.notify_all()
+            if self._link_state is LinkState.STALE:
+                with self._lock:
+                    if self._link_state is LinkState.STALE and session == self._session:
+                        self._set_link_state(LinkState.CONNECTED, "SIPs arriving again")
             for fn in self._sip_listeners:
                 try:
                     fn(state)
@@ -389,7 +398,7 @@ class Robot:
             try:
                 self._dispatch_events()
                 state = self._link_state
-                if state is LinkState.CONNECTED:
+                if state in _UP:
                     self._tick(self.clock.now())
                 elif state is LinkState.LOST:
                     self._maybe_reconnect()
@@ -403,8 +412,10 @@ class Robot:
             self._lost(f"no SIP for {silent:.2f} s (link timeout {self.link_timeout:g} s)", self._session)
             return
         with self._lock:
-            if self._link_state is not LinkState.CONNECTED or self._closing:
+            if self._link_state not in _UP or self._closing:
                 return
+            if silent > self.stale_timeout and self._link_state is LinkState.CONNECTED:
+                self._set_link_state(LinkState.STALE, f"no SIP for {silent:.2f} s")
             frames: list[bytes] = []
             if self._motion.expired(now):
                 self._counts["command_timeouts"] += 1
@@ -507,7 +518,7 @@ class Robot:
 
     def _lost(self, reason: str, session: int) -> None:
         with self._lock:
-            if session != self._session or self._link_state is not LinkState.CONNECTED or self._closing:
+            if session != self._session or self._link_state not in _UP or self._closing:
                 return
             self._session += 1  # the reader of the old session stops
             self._tracking = False
@@ -547,7 +558,7 @@ class Robot:
         """Send frames on the current link (lock held or taken). False if the link is down."""
         with self._lock:
             link = self._link
-            if link is None or self._link_state is not LinkState.CONNECTED:
+            if link is None or self._link_state not in _UP:
                 return False
             try:
                 t = link.write(b"".join(frames))
@@ -561,7 +572,7 @@ class Robot:
     def _command(self, frames: list[bytes]) -> bool:
         self._check_open()
         with self._lock:
-            if self._link_state is not LinkState.CONNECTED:
+            if self._link_state not in _UP:
                 self._counts["commands_dropped"] += 1
                 log.debug("%s: link %s; command not sent", self.name, self._link_state.value)
                 return False
@@ -581,7 +592,7 @@ class Robot:
     # ------------------------------------------------------------------ public: state
     @property
     def link_state(self) -> LinkState:
-        """Where the connection stands (CONNECTING, CONNECTED, LOST, CLOSED)."""
+        """Where the connection stands (CONNECTING, CONNECTED, STALE, LOST, CLOSED)."""
         return self._link_state
 
     @property
@@ -685,7 +696,7 @@ class Robot:
         enc = self._need_encoder()
         frames, v_sent, w_sent = enc.velocity(v, w)
         with self._lock:
-            if self._link_state is LinkState.CONNECTED:
+            if self._link_state in _UP:
                 now = self.clock.now()
                 self._motion.set(Channel.TRANS, frames[0], "velocity", now)
                 self._motion.set(Channel.ROT, frames[1], "velocity", now)
@@ -699,7 +710,7 @@ class Robot:
         enc = self._need_encoder()
         frame, (lu, ru) = enc.wheels(left, right)
         with self._lock:
-            if self._link_state is LinkState.CONNECTED:
+            if self._link_state in _UP:
                 self._motion.set_vel2(frame, self.clock.now())
             self._command([frame])
         div = self.profile.vel2_divisor / 1000.0
@@ -711,7 +722,7 @@ class Robot:
         self._check_open()
         frame = self._need_encoder().heading(theta)
         with self._lock:
-            if self._link_state is LinkState.CONNECTED:
+            if self._link_state in _UP:
                 self._motion.set(Channel.ROT, frame, "goal", self.clock.now())
             self._command([frame])
 
@@ -733,7 +744,7 @@ class Robot:
         self._check_open()
         frame = self._need_encoder().move(distance)
         with self._lock:
-            if self._link_state is LinkState.CONNECTED:
+            if self._link_state in _UP:
                 self._motion.set(Channel.TRANS, frame, "once", self.clock.now())
             self._command([frame])
 
@@ -823,7 +834,7 @@ class Robot:
             self._closed = True
             self._closing = True
             link = self._link
-            connected = self._link_state is LinkState.CONNECTED
+            connected = self._link_state in _UP
             self._tracking = False
         if link is not None and connected:
             try:

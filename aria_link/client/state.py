@@ -21,6 +21,7 @@ class LinkState(enum.Enum):
 
     CONNECTING = "connecting"  #: handshake in progress (first connect)
     CONNECTED = "connected"  #: SIPs arriving; commands go out
+    STALE = "stale"  #: still connected (commands go out) but no SIP for ``stale_timeout``: the state is old
     LOST = "lost"  #: link lost (silence or port failure); reconnecting if enabled
     CLOSED = "closed"  #: closed by the application (or gave up reconnecting)
 
