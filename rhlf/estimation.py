@@ -61,8 +61,7 @@ Query
 Threading: every public method takes an internal lock, so a camera thread may call :meth:`add_fix` while the
 control thread calls :meth:`add_odometry` and :meth:`estimate`.
 
-Angle wrapping uses ``rhlf.geometry.wrap_angle`` when that module provides it, and otherwise a private helper with
-the same convention (result in [−π, π)).
+Angles are wrapped with ``rhlf.geometry.wrap_angle`` (to [−π, π)).
 """
 
 from __future__ import annotations
@@ -70,20 +69,13 @@ from __future__ import annotations
 import bisect
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Hashable, Iterable, Sequence
 
 import numpy as np
 
-try:  # the control engineer owns rhlf/geometry.py; use its wrap function when it is there
-    from rhlf.geometry import wrap_angle as _wrap  # type: ignore[attr-defined]
-except (ImportError, AttributeError):  # pragma: no cover - depends on the state of geometry.py
-
-    def _wrap(angle_rad: float) -> float:
-        """Wrap an angle to [−π, π) (rad)."""
-        return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
+from rhlf.geometry import wrap_angle as _wrap  # one convention for angles in rhlf: [−π, π)
 
 __all__ = [
     "EstimatorConfig",
