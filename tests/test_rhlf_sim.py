@@ -88,3 +88,34 @@ def test_cli_table_and_bad_scenario(capsys):
     out = capsys.readouterr().out
     assert "R2" in out and "R3" in out and "collateral" in out and "bearing world" in out
     assert main(["simulate", "nowhere"]) == 2
+
+
+def test_smooth_switch_keeps_errors_small_where_instant_switch_jumps():
+    import dataclasses
+    from rhlf.formation import Schedule, ScheduleEntry
+    base = load_scenario("switch")
+    e0, e1 = base.schedule.entries
+    smooth = dataclasses.replace(base, schedule=Schedule((e0, ScheduleEntry(e1.t, e1.formation, transition_s=8.0))))
+    jump = {}
+    for name, s in (("instant", base), ("smooth", smooth)):
+        res = simulate(s, "fast", duration=64.0)
+        a = res.logs["R2"].arrays()
+        k = int(np.searchsorted(a["t"], 60.0))
+        jump[name] = np.linalg.norm(a["e"][k + 1]) - np.linalg.norm(a["e"][k - 1])
+    assert jump["instant"] > 0.5          # R2's desired posture leaps from 1 m left to 1 m behind
+    assert abs(jump["smooth"]) < 0.05     # the smooth transition spreads it over 8 s
+
+
+def test_leader_frame_bearing_leaves_a_bounded_residual_in_turns_world_frame_none():
+    """Notes, section 3: with the bearing in the leader frame the desired point slides sideways in a turn."""
+    import dataclasses
+    from rhlf.leader import LeaderProgram, Segment
+    s = load_scenario("backwards")
+    s = dataclasses.replace(s, leader=LeaderProgram((Segment(0.0, 60.0, -0.15, 0.05),)))
+    tail = {}
+    for frame in ("leader", "world"):
+        res = simulate(s, "fast", bearing=frame, duration=60.0)
+        a = res.logs["R2"].arrays()
+        tail[frame] = float(np.abs(a["e"][a["t"] > 40.0]).max())
+    assert tail["world"] < 0.01
+    assert 0.005 < tail["leader"] < 0.2
