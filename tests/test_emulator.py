@@ -511,6 +511,21 @@ def test_three_robots_each_on_its_own_url_with_ground_truth_for_the_camera():
             c.close()
 
 
+def test_step_cycle_waits_for_a_named_command_despite_heartbeats():
+    with Emulator([RobotSpec("p3dx-sh", name="named")], clock=VirtualClock()) as emu:
+        c = Raw("emu://named")
+        c.handshake()
+        mark = emu.mark()
+        c.send(C.PULSE)
+        with pytest.raises(TimeoutError, match="VEL"):
+            emu.wait_packets("VEL", since=mark, timeout=0.05)
+        c.send(C.VEL, 0)
+        emu.wait_packets({"named": "VEL"}, since=mark, timeout=0.05)
+        with pytest.raises(TimeoutError):
+            emu.step_cycle(expect="VEL", timeout=0.05)  # the VEL before the mark does not count
+        c.close()
+
+
 def test_step_cycle_gives_one_sip_per_robot_and_waits_for_replies():
     clock = VirtualClock()
     with Emulator(["p3dx-sh", "p3dx-sh"], clock=clock) as emu:
@@ -547,3 +562,25 @@ def test_true_pose_and_odometry_part_with_seeded_slip_and_noise():
     assert (truth, odo) == again  # reproducible
     assert other != again
     assert math.hypot(truth[0] - odo[0], truth[1] - odo[1]) > 0.01  # the odometry drifted from the truth
+
+
+def test_baud_sensitive_link_garbles_until_the_client_switches_too():
+    settings = FirmwareSettings(reset_baud=2)
+    with Emulator([RobotSpec("p3dx-sh", name="bauds", settings=settings)], clock=VirtualClock(),
+                  baud_sensitive=True) as emu:
+        wrong = Raw("emu://bauds")
+        wrong.port.baudrate = 19200  # the robot starts at 9600: nothing understandable either way
+        wrong.send(0)
+        assert wrong.packets() == [] and emu["bauds"].firmware.stats.packets == 0
+        wrong.close()
+        raw = Raw("emu://bauds")  # 9600
+        raw.handshake()
+        raw.send(C.HOSTBAUD, 2)  # the robot moves to 38400; this client does not follow
+        assert run(emu, raw, 0.5) == []
+        raw.port.baudrate = 38400
+        assert len(run(emu, raw, 0.5)) == 5
+        raw.send(C.CLOSE, 1)  # back to 9600 after CLOSE
+        raw.port.baudrate = 9600
+        raw.handshake()
+        assert len(run(emu, raw, 0.3)) == 3
+        raw.close()

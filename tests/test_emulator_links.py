@@ -277,3 +277,20 @@ def test_lockstep_over_a_pty_on_virtual_time():
             assert all(abs(c.t_s * 10 - round(c.t_s * 10)) < 1e-6 for c in vels)
             scripts[n].close()
         assert emu["a"].true_pose == emu["b"].true_pose  # same commands, same times: same motion
+
+
+def test_baud_sensitive_pty_needs_the_right_rate():
+    with Emulator([RobotSpec("p3dx-sh", name="rate")], endpoint="pty", baud_sensitive=True) as emu:
+        robot = emu["rate"]
+        script = Script(robot.url)
+        script.port.baudrate = 115200  # the firmware listens at 9600
+        script.send(0)
+        deadline = time.monotonic() + 5
+        while robot.channel.stats.baud_garbled == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        assert robot.firmware.stats.packets == 0  # only noise reached the robot
+        script.port.baudrate = 9600
+        script.handshake()
+        assert len(script.sips(3)) == 3
+        script.close()

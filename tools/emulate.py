@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a wall segment (m; repeatable)")
     ap.add_argument("--reset-baud", type=int, default=0, choices=(0, 2),
                     help="CONFIG ResetBaud: 2 invites clients to switch baud with HOSTBAUD (default 0)")
+    ap.add_argument("--baud-sensitive", action="store_true",
+                    help="garble a pty's bytes while the client's baud rate differs from the firmware's (9600, "
+                         "or what HOSTBAUD set): for testing baud switching; by default rates are harmless")
     ap.add_argument("--watchdog-ms", type=int, metavar="MS",
                     help="firmware watchdog (ms without a packet before the robot stops; default: the "
                          "profile's, 2000; 0 = off)")
@@ -135,7 +138,8 @@ def make_emulator(args: argparse.Namespace, endpoint: Optional[str] = None) -> E
     walls += [tuple(w) for w in args.wall]
     kind = endpoint or ("tcp" if args.tcp is not None else "pty")
     return Emulator(specs, kind, seed=args.seed, walls=walls, tcp_host=args.host,
-                    tcp_port=args.tcp if args.tcp is not None else DEFAULT_PORT, link_dir=args.link_dir)
+                    tcp_port=args.tcp if args.tcp is not None else DEFAULT_PORT, link_dir=args.link_dir,
+                    baud_sensitive=args.baud_sensitive)
 
 
 # ------------------------------------------------------------------------------------------ self-check

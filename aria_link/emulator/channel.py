@@ -5,6 +5,11 @@
 
 The channel also runs the link's unplug schedule (the endpoint disappears and comes back) and
 counts what went through. All of it runs under the world's lock.
+
+Baud rates are harmless by default. With :attr:`Channel.baud_sensitive` set, a link whose client side
+runs at another rate than the firmware's host port (CONFIG HostBaud, changed by HOSTBAUD and reset by
+CLOSE) turns every byte, both ways, into line noise (seeded), as a real serial line does; only
+endpoints that know the client's rate take part (a pty, an ``emu://`` port; not TCP).
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ class ChannelStats:
     bytes_up: int = 0  # from the client, after faults
     bytes_down: int = 0  # to the client, after faults
     bytes_down_lost: int = 0  # written while nobody listened or the port was unplugged
+    baud_garbled: int = 0  # bytes turned into noise by a baud-rate mismatch
     unplugs: int = 0
     replugs: int = 0
 
@@ -48,6 +54,10 @@ class Channel:
             if self.faults.unplugs else None
         self.endpoint: Optional["Endpoint"] = None
         self.plugged = True
+        #: garble bytes while the client's baud rate differs from ``robot_baud()`` (baud)
+        self.baud_sensitive = False
+        self.robot_baud: Callable[[], int] = lambda: 9600
+        self._noise = direction_rng(seed, name, "baud")
         self.stats = ChannelStats()
 
     # ------------------------------------------------------------------ data
@@ -56,6 +66,8 @@ class Channel:
         if not self.plugged or not data:
             return
         now = self._now()
+        if self.baud_sensitive:
+            data = self._garble(data)
         if self.up is not None:
             data = self.up.push(data, now)
             if data is None:
@@ -71,7 +83,18 @@ class Channel:
                 return
         self._write(data)
 
+    def _garble(self, data: bytes) -> bytes:
+        ep = self.endpoint
+        client = ep.client_baud() if ep is not None else None
+        if client is None or client == self.robot_baud():
+            return data
+        self.stats.baud_garbled += len(data)
+        rng = self._noise
+        return bytes(rng.randrange(256) for _ in data)
+
     def _write(self, data: bytes) -> None:
+        if self.baud_sensitive:
+            data = self._garble(data)
         ep = self.endpoint
         if ep is None or not self.plugged or not ep.write(data):
             self.stats.bytes_down_lost += len(data)

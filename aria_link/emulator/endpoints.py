@@ -56,6 +56,10 @@ class Endpoint:
     def start(self) -> None:
         """Bring the port up (called once the endpoint is attached)."""
 
+    def client_baud(self) -> Optional[int]:
+        """The baud rate the client set on its side (None if the endpoint cannot tell)."""
+        return None
+
     def write(self, data: bytes) -> bool:
         raise NotImplementedError
 
@@ -138,6 +142,10 @@ class InProcessEndpoint(Endpoint):
         if self._port is not port or not self.plugged:
             raise SerialException(f"write failed: {self.url} is gone (device disconnected?)")
         self._from_client(data)
+
+    def client_baud(self) -> Optional[int]:
+        port = self._port
+        return None if port is None else int(port.baudrate)
 
     # ---- robot side ----
     def write(self, data: bytes) -> bool:

@@ -76,6 +76,8 @@ class ReceivedCommand:
     arg: Optional[int]
     data: Optional[bytes]
     state: str
+    #: the number of valid packets received up to and including this one (compare with a mark)
+    seq: int = 0
 
     @property
     def frame(self) -> tuple[int, Optional[int], Optional[bytes]]:
@@ -165,7 +167,8 @@ class Firmware:
                 continue
             self.last_rx_s = now
             self.watchdog_tripped = False
-            self.log.append(ReceivedCommand(now, cmd.number, self._name(cmd), cmd.arg, cmd.data, self.state))
+            self.log.append(ReceivedCommand(now, cmd.number, self._name(cmd), cmd.arg, cmd.data, self.state,
+                                            self.stats.packets))
             if self.state == OPEN:
                 self._open_command(cmd, now)
             else:

@@ -12,10 +12,15 @@ from __future__ import annotations
 
 import errno
 import os
+import termios
 import tty
 from typing import Optional
 
 from .endpoints import Endpoint
+
+
+_SPEEDS = {getattr(termios, f"B{b}"): b for b in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400)
+           if hasattr(termios, f"B{b}")}
 
 
 class PtyEndpoint(Endpoint):
@@ -65,6 +70,16 @@ class PtyEndpoint(Endpoint):
                 except OSError:
                     pass
         self.master = self._slave = -1
+
+    def client_baud(self) -> Optional[int]:
+        """The line's output speed as the client set it (baud), read through the emulator's own slave fd."""
+        if self._slave < 0:
+            return None
+        try:
+            speed = termios.tcgetattr(self._slave)[5]
+        except termios.error:
+            return None
+        return _SPEEDS.get(speed)
 
     def _readable(self) -> None:
         if self.master < 0:

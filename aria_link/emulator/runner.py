@@ -14,18 +14,23 @@ Virtual time, in-process, faster than real time and reproducible::
     port = serial.serial_for_url("emu://leader", timeout=0.1)   # the client's side
     emu.advance(0.5)                   # time moves only when the harness says so
     emu.step_cycle(expect=1)           # one SIP cycle, then wait until every robot got >= 1 packet back
+    emu.step_cycle(expect="VEL")       # ... or until every robot received a VEL
 
 Lock-step over the real protocol (the runtime's formation demo): call :meth:`Emulator.step_cycle`
 repeatedly. It advances the virtual clock by exactly one SIP cycle (each open robot sends exactly
 one SIP, since SIPs are on a fixed grid of the cycle) and then blocks until each robot named in
-``expect`` has received that many more valid packets from its client (the client's reply to the
-SIP). Bytes from a client are applied at the current virtual time, so the outcome does not depend
+``expect`` has received that many more valid packets from its client, or the named command (the
+client's reply to the SIP; a name is robust against heartbeats arriving in between). Bytes from a client are applied at the current virtual time, so the outcome does not depend
 on thread timing. :meth:`Emulator.mark` and :meth:`Emulator.wait_packets` do the same by hand.
 
 Endpoints: ``"inproc"`` (``emu://NAME``), ``"pty"`` (``/dev/pts/N``, or a stable symlink in
 ``link_dir``) or ``"tcp"`` (``socket://127.0.0.1:PORT``, ports ``tcp_port``, ``tcp_port + 1``, ...;
 ``tcp_port=0`` picks free ports). One I/O thread serves every pty and socket; in real time it also
 steps the world, waking only when a SIP or another event is due, or bytes arrive.
+
+``baud_sensitive=True`` makes a pty or ``emu://`` link garble every byte while the client's baud rate
+differs from the firmware's (9600 at power-on and after CLOSE, changed by HOSTBAUD): for testing baud
+switching and autodetection. By default baud rates are harmless.
 """
 from __future__ import annotations
 
@@ -70,7 +75,7 @@ class Emulator:
                  endpoint: Union[str, Sequence[str]] = "inproc", *, clock: RealClock | VirtualClock | None = None,
                  faults: Union[FaultSpec, str, None] = None, seed: int = 0, walls: Iterable[Segment | Sequence[float]] = (),
                  tcp_host: str = "127.0.0.1", tcp_port: int = DEFAULT_PORT, link_dir: Optional[str] = None,
-                 inproc_prefix: str = "", start: bool = True) -> None:
+                 inproc_prefix: str = "", baud_sensitive: bool = False, start: bool = True) -> None:
         specs = [r if isinstance(r, RobotSpec) else RobotSpec(r) for r in robots]
         kinds = [endpoint] * len(specs) if isinstance(endpoint, str) else list(endpoint)
         if len(kinds) != len(specs):
@@ -98,6 +103,7 @@ class Emulator:
                 ep = TcpEndpoint(tcp_host, tcp_port + tcp_index if tcp_port else 0)
                 tcp_index += 1
             robot.endpoint = ep
+            robot.channel.baud_sensitive = baud_sensitive
             self.endpoints[robot.name] = ep
         if start:
             self.start()
@@ -180,21 +186,42 @@ class Emulator:
         """Valid packets received so far per robot (for :meth:`wait_packets`)."""
         return self.world.packet_counts()
 
-    def wait_packets(self, expect: Union[int, Mapping[str, int]], since: Mapping[str, int],
+    def wait_packets(self, expect: Union[int, str, Mapping[str, Union[int, str]]], since: Mapping[str, int],
                      timeout: float = 5.0) -> None:
-        """Block until each robot received ``expect`` (or ``expect[name]``) more valid packets than at
-        ``since`` (a :meth:`mark`). Raises TimeoutError after ``timeout`` wall-clock seconds."""
-        if isinstance(expect, int):
-            expect = {name: expect for name in self.world.robots}
-        targets = {name: since.get(name, 0) + k for name, k in expect.items() if k > 0}
-        if not self.world.wait_packets(targets, timeout):
-            have = self.mark()
-            short = {n: f"{have[n] - since.get(n, 0)}/{k}" for n, k in expect.items()}
-            raise TimeoutError(f"clients' replies did not arrive within {timeout} s (received/expected: {short})")
+        """Block until each robot heard back from its client since ``since`` (a :meth:`mark`).
 
-    def step_cycle(self, expect: Union[int, Mapping[str, int], None] = None, timeout: float = 5.0) -> float:
-        """Virtual clock: advance one SIP cycle, then wait for ``expect`` packets per robot (see
-        :meth:`wait_packets`; None waits for nothing). Returns the new time (s)."""
+        ``expect`` per robot (a mapping by name, or one value for every robot): an int ``k`` waits for ``k``
+        more valid packets; a command name (``"VEL"``) waits until that command arrived. Raises TimeoutError
+        after ``timeout`` wall-clock seconds.
+        """
+        if not isinstance(expect, Mapping):
+            expect = {name: expect for name in self.world.robots}
+        robots = self.world.robots
+
+        def met(name: str, want: Union[int, str]) -> bool:
+            fw = robots[name].firmware
+            base = since.get(name, 0)
+            if isinstance(want, str):
+                if fw.stats.packets <= base:
+                    return False
+                for c in reversed(fw.log):
+                    if c.seq <= base:
+                        return False
+                    if c.name == want:
+                        return True
+                return False
+            return fw.stats.packets >= base + want
+
+        if not self.world.wait_until(lambda: all(met(n, w) for n, w in expect.items()), timeout):
+            have = self.mark()
+            short = {n: f"{have[n] - since.get(n, 0)} packets (wanted {w!r})" for n, w in expect.items()
+                     if not met(n, w)}
+            raise TimeoutError(f"clients' replies did not arrive within {timeout} s: {short}")
+
+    def step_cycle(self, expect: Union[int, str, Mapping[str, Union[int, str]], None] = None,
+                   timeout: float = 5.0) -> float:
+        """Virtual clock: advance one SIP cycle, then wait for ``expect`` per robot (packets or a command
+        name, see :meth:`wait_packets`; None waits for nothing). Returns the new time (s)."""
         since = self.mark()
         t = self.advance(self.cycle_s)
         if expect:

@@ -54,6 +54,7 @@ class EmulatedRobot:
         self.channel = Channel(name, self._receive, world.clock.now, faults, seed)
         self.firmware = Firmware(profile, self.body, name, self.channel.to_client, settings, world.walls,
                                  power_on_s=self.t)
+        self.channel.robot_baud = lambda: self.firmware.baud
         self.endpoint: Optional[Endpoint] = None
 
     # ------------------------------------------------------------------ views
@@ -205,17 +206,19 @@ class World:
         if dt < 0:
             raise ValueError(f"cannot advance by a negative time ({dt} s)")
         clock: VirtualClock = self.clock  # type: ignore[assignment]
-        with self.lock:
-            target = clock.now() + dt
-            while True:
+        target = clock.now() + dt
+        while True:
+            with self.lock:
                 now = clock.now()
                 nxt = min(target, self.next_due())
-                if nxt > now:
-                    clock.advance(nxt - now)
+            # the clock is advanced without the world's lock: it wakes client threads, which may hold their
+            # own locks while writing to a robot (and so wait for the world's lock)
+            if nxt > now:
+                clock.advance(nxt - now)
+            with self.lock:
                 self.step_to(clock.now())
-                if nxt >= target - TIME_EPS:
-                    break
-            return clock.now()
+            if nxt >= target - TIME_EPS:
+                return clock.now()
 
     # ------------------------------------------------------------------ waiting for clients
     def _received(self) -> None:
@@ -234,10 +237,18 @@ class World:
         ``timeout`` is wall-clock seconds (the client's bytes travel in real time even when the world's
         clock is virtual). Returns False on timeout.
         """
+        return self.wait_until(
+            lambda: all(self.robots[n].firmware.stats.packets >= k for n, k in targets.items()), timeout)
+
+    def wait_until(self, condition: Callable[[], bool], timeout: float = 5.0) -> bool:
+        """Block until ``condition()`` (evaluated under the lock after every packet received) holds.
+
+        ``timeout`` in wall-clock seconds; returns False on timeout.
+        """
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                if all(self.robots[n].firmware.stats.packets >= k for n, k in targets.items()):
+                if condition():
                     return True
                 left = deadline - time.monotonic()
                 if left <= 0:
