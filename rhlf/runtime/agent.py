@@ -55,6 +55,19 @@ class AgentSettings:
     """Wall time a follower waits for its leaders' postures of the same SIP time (0 in a lab: use the latest;
     > 0 in the lock-step demo, which makes the run independent of thread timing)."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    missed_sip_after_s: float | None = 0.15
+    """Run a cycle on the estimator's prediction when no SIP came for this long (s, robot clock); None: never
+    (the lock-step driver calls :meth:`RobotAgent.cycle_without_sip` instead)."""
+
+
+@dataclass(frozen=True)
+class _Predicted:
+    """Stands in for a lost SIP: time (s), no odometry, the last measured v (m/s) and w (rad/s)."""
+
+    t: float
+    pose: None
+    v: float
+    w: float
 
 
 class RobotAgent:
@@ -90,6 +103,9 @@ class RobotAgent:
         self._stop = threading.Event()
         self._link_was_lost = False
         self._residual = (0.0, 0.0)
+        self._last_sip = None
+        self.missed_sips = 0
+        """Cycles run on the prediction because a SIP was lost."""
         self._closed = False
         self.error: BaseException | None = None
         bus.subscribe("posture", self._on_posture)
@@ -197,14 +213,23 @@ class RobotAgent:
 
     # ------------------------------------------------------------------ control thread
     def _control_main(self) -> None:
+        missed_after = self.settings.missed_sip_after_s
+        clock = self.robot.clock
         try:
             while not self._stop.is_set():
                 with self._cond:
-                    while self._pending is None and not self._stop.is_set():
-                        self._cond.wait(0.5)
+                    if missed_after is None:
+                        while self._pending is None and not self._stop.is_set():
+                            self._cond.wait(0.5)
+                    elif self._pending is None and not self._stop.is_set():
+                        clock.wait(self._cond, missed_after)
                     sip, t_wall = self._pending, self._pending_wall
                     self._pending = None
                 if sip is None:
+                    if missed_after is not None and not self._stop.is_set() and self._last_sip is not None \
+                            and self.robot.link_state is LinkState.CONNECTED \
+                            and clock.now() - self._last_sip.t >= missed_after - 1e-9:
+                        self._cycle(self._predicted(clock.now()), time.perf_counter())
                     continue
                 self._cycle(sip, t_wall)
         except BaseException as exc:  # noqa: BLE001 - any failure must stop the robot
@@ -213,10 +238,33 @@ class RobotAgent:
         finally:
             self._shutdown("control loop ended" if self.error is None else f"control loop failed: {self.error!r}")
 
+    def cycle_without_sip(self, t: float) -> bool:
+        """Run a cycle at time t (s) on the estimator's prediction, for a SIP that was destroyed on the link
+        (the lock-step driver calls this; in real time the control thread does it by itself after
+        ``missed_sip_after_s``). Keeps the commands flowing, so the client's command timeout does not stop the
+        robot for a lost packet. False (and nothing happens) before the first SIP, when there is nothing to
+        predict from."""
+        with self._cond:
+            if self._last_sip is None or self._closed:
+                return False
+            if self._pending is None:
+                self._pending = self._predicted(t)
+                self._pending_wall = time.perf_counter()
+                self._cond.notify_all()
+            return True
+
+    def _predicted(self, t: float) -> "_Predicted":
+        last = self._last_sip
+        return _Predicted(t, None, last.v, last.w)
+
     def _cycle(self, sip, t_wall: float) -> None:
         t = sip.t
-        x_o, y_o, th_o = sip.pose
-        self.estimator.add_odometry(t, x_o, y_o, th_o)
+        if sip.pose is not None:
+            x_o, y_o, th_o = sip.pose
+            self.estimator.add_odometry(t, x_o, y_o, th_o)
+            self._last_sip = sip
+        else:
+            self.missed_sips += 1
         est = self.estimator.estimate(t)
         own = Pose(est.x_m, est.y_m, est.theta_rad) if est is not None else None
         if isinstance(self.core, FollowerCore):

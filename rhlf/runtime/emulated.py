@@ -11,8 +11,9 @@ Virtual time in lock-step (:meth:`EmulatedTeam.run`): per SIP cycle the server s
 start, team snapshot), the emulator advances exactly one SIP cycle (every robot sends one SIP), and the driver
 waits until every agent has handled its SIP and written its command (which the emulator applies at the same
 virtual time). A SIP destroyed by a link fault is recognised (the client has read every byte the robot sent
-and made no SIP of them) and excused, so the followers do not wait for it. The outcome does not depend on
-thread timing, and the run goes as fast as the computer allows.
+and made no SIP of them) and the agent runs that cycle on its estimator's prediction instead, as it would
+in real time after a missed SIP. The outcome does not depend on thread timing, and the run goes as fast as
+the computer allows.
 """
 from __future__ import annotations
 
@@ -163,7 +164,7 @@ class EmulatedTeam:
                     time.sleep(0.0002)
         s = self.settings
         settings = AgentSettings(stale_after_s=s.stale_after_s, dt=self.scenario.dt, server_id=self.server.id,
-                                 lockstep_wait_s=s.lockstep_wait_s)
+                                 lockstep_wait_s=s.lockstep_wait_s, missed_sip_after_s=None)
         program = s.leader_program if s.leader_program is not None else self.scenario.leader
         for name in self.scenario.robots:
             core = make_core(name, self.scenario.schedule, s.gains, program, s.limits,
@@ -197,18 +198,20 @@ class EmulatedTeam:
         expected = {n: self.emulator[n].channel.stats.bytes_down for n in waiting}
         deadline = time.monotonic() + 5.0
         lost_since: dict[str, float] = {}
+        marks_lost: set[str] = set()
         while waiting:
             for n in list(waiting):
                 a = self.agents[n]
                 if a.cycles > marks[n] or a.closed:
                     waiting.discard(n)
-                elif self._sip_lost(n, expected[n], sips[n]):
+                elif n not in marks_lost and self._sip_lost(n, expected[n], sips[n]):
                     first = lost_since.setdefault(n, time.monotonic())
                     if time.monotonic() - first > 0.002:    # everything read, still no SIP: it was destroyed
-                        waiting.discard(n)
                         self.lost_sips[n] = self.lost_sips.get(n, 0) + 1
-                        for other in self.agents.values():
-                            other.team.excuse(n, t)
+                        lost_since.pop(n)
+                        marks_lost.add(n)
+                        if not a.cycle_without_sip(t):      # the agent runs on its prediction instead
+                            waiting.discard(n)
                 else:
                     lost_since.pop(n, None)
             if waiting:
@@ -223,14 +226,14 @@ class EmulatedTeam:
             stop: threading.Event | None = None, max_start_s: float = 10.0) -> RunOutcome:
         """Run in lock-step until ``duration_s`` of schedule time (default the scenario's) has passed.
 
-        ``progress(t_schedule, duration)`` is called about once a simulated second; ``stop`` ends early.
+        ``progress(t_schedule, duration)`` is called after every cycle; ``stop`` ends early, and so does Ctrl-C
+        (KeyboardInterrupt, also from ``progress``): the outcome then says ``interrupted``.
         """
         duration = self.scenario.duration if duration_s is None else duration_s
         wall0 = time.perf_counter()
         t = self.clock.now()
         give_up = t + max_start_s
         interrupted = False
-        next_report = 0.0
         try:
             while True:
                 if stop is not None and stop.is_set():
@@ -244,9 +247,8 @@ class EmulatedTeam:
                                            f"posture: {[r for r in self.scenario.robots if r not in self.server.last_seen]}")
                     continue
                 ts = t - t0
-                if progress is not None and ts >= next_report:
+                if progress is not None:
                     progress(ts, duration)
-                    next_report = ts + 1.0
                 if ts >= duration - 1e-9:
                     break
         except KeyboardInterrupt:

@@ -49,7 +49,6 @@ class TeamView:
         self.stale_after_s = stale_after_s
         self._postures: dict[str, PostureRecord] = {}
         self._states: dict[str, tuple[str, str]] = {}
-        self._excused: dict[str, float] = {}
         self._lock = threading.Condition()
 
     def on_posture(self, msg: Message) -> None:
@@ -99,23 +98,15 @@ class TeamView:
             recs = [self._postures[r] for r in robots if r in self._postures]
         return {p.robot: p.state_at(t, self.stale_after_s) for p in recs}
 
-    def excuse(self, robot: str, t: float) -> None:
-        """Say that ``robot`` will publish no posture for time t (s) (its SIP was lost): stop waiting for it."""
-        with self._lock:
-            self._excused[robot] = max(t, self._excused.get(robot, -math.inf))
-            self._lock.notify_all()
-
     def wait_fresh(self, robots: Iterable[str], t: float, timeout_s: float, on_time_s: float = math.inf) -> bool:
         """Block (wall time, at most ``timeout_s``) until every robot has a posture of time >= t (s), is down,
-        is excused for t, or was already late: its newest posture is older than ``on_time_s`` before t."""
+        or was already late: its newest posture is older than ``on_time_s`` before t."""
         names = tuple(robots)
 
         def ready() -> bool:
             for r in names:
                 st = self._states.get(r)
                 if st is not None and st[0] in DOWN_STATES:
-                    continue
-                if self._excused.get(r, -math.inf) >= t - 1e-9:
                     continue
                 p = self._postures.get(r)
                 if p is None or t - p.t_pose > on_time_s + 1e-9:

@@ -1,0 +1,181 @@
+"""The paper's experiments end to end: emulated robots, real protocol, camera, estimators, bus, server.
+
+Stated tolerance against the in-process simulation of the control issue (``rhlf.sim``, exact poses, no
+protocol): ∫|e|² within 5 % and the settling time of |e| < 0.05 within 6 s wherever both settle, for constant
+and `paper` gains. What differs between the two: the runtime's errors come from camera-corrected pose
+estimates (camera noise 5 mm, 0.5°), commands are rounded to whole mm/s and deg/s by the protocol, the
+firmware ramps the wheels at its accelerations, and the leader is an AmigoBot.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rhlf.runtime.demo import Experiment, paper_experiments, run_demo, run_experiment
+from rhlf.runtime.emulated import TeamSettings, unplug
+from rhlf.runtime.plots import plotting_available
+from rhlf.runtime.runlog import read_run_csv
+from rhlf.scenario import load_scenario
+from rhlf.sim import simulate
+
+IE2_TOLERANCE = 0.05
+SETTLE_TOLERANCE_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    results = run_demo(out, "paper", stream=None)
+    return out, results
+
+
+def test_demo_writes_everything(demo):
+    out, results = demo
+    assert [r.experiment.key for r in results] == ["A", "B", "C"]
+    docs = json.loads((out / "summary.json").read_text())
+    assert [d["experiment"] for d in docs] == ["A", "B", "C"]
+    assert [d["gains"] for d in docs] == ["constant", "paper", "paper"]
+    sim_keys = set(simulate(load_scenario("stop"), "constant", duration=1.0).document())
+    for d, r in zip(docs, results):
+        assert sim_keys <= set(d), "the document has the shape of rhlf simulate --json"
+        assert set(d["followers"]) == {"R2", "R3"} and not d["lost"] and not d["interrupted"]
+        tracks = read_run_csv(out / d["log"])
+        assert set(tracks) == {"R1", "R2", "R3"}
+        scenario = load_scenario(d["scenario"])
+        assert tracks["R2"].t[-1] == pytest.approx(scenario.duration, abs=1e-6)
+        assert np.all(tracks["R2"]["state"] == "running")
+        if plotting_available():
+            assert len(r.figures) == 4 and all(p.stat().st_size > 10_000 for p in r.figures)
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_experiment_matches_in_process_simulation(demo, index):
+    _, results = demo
+    doc = results[index].document
+    sim = simulate(load_scenario(doc["scenario"]), doc["gains"]).document()
+    for name, got in doc["followers"].items():
+        want = sim["followers"][name]
+        assert got["ie2"] == pytest.approx(want["ie2"], rel=IE2_TOLERANCE), name
+        for p, q in zip(got["phases"], want["phases"]):
+            if p["t_e"] is not None and q["t_e"] is not None:
+                assert abs(p["t_e"] - q["t_e"]) <= SETTLE_TOLERANCE_S, (name, p["name"], p["t_e"], q["t_e"])
+        assert got["k_x"] == pytest.approx(want["k_x"], abs=1e-9)
+        assert want["k_theta"][1] == pytest.approx(got["k_theta"][1])
+
+
+def test_rh_gains_lower_the_integral_error(demo):
+    _, results = demo
+    a, b = (r.document["followers"] for r in results[:2])
+    for f in ("R2", "R3"):
+        assert b[f]["ie2"] < a[f]["ie2"]
+
+
+def test_the_true_robots_keep_the_formation(demo):
+    """Not only the estimates: the emulator's true poses end in the sequential formation."""
+    out, results = demo
+    tracks = read_run_csv(out / results[1].document["log"])
+    r1, r2 = tracks["R1"], tracks["R2"]
+    k = np.searchsorted(r1.t, 125.0)
+    d = np.hypot(r2["x_true"][k] - r1["x_true"][k], r2["y_true"][k] - r1["y_true"][k])
+    assert d == pytest.approx(1.0, abs=0.05)
+
+
+def _states(tracks, robot, t0, t1):
+    tr = tracks[robot]
+    sel = (tr.t >= t0) & (tr.t < t1)
+    return set(tr["state"][sel])
+
+
+def test_unplugged_follower_stops_and_is_reported(tmp_path):
+    exp = Experiment("F", "switch", "paper", "unplug")
+    done = {}
+
+    def during(team, t):
+        if t >= 8.0 and "at" not in done:
+            unplug(team, "R3")
+            done["at"] = t
+        done["v3_true"] = team.emulator["R3"].body
+
+    r = run_experiment(exp, tmp_path, duration_s=16.0, plots=False, during=during)
+    doc = r.document
+    assert doc["lost"] == ["R3"]
+    assert any(robot == "R3" and "link lost" in text for _, robot, text in doc["events"])
+    body = done["v3_true"]
+    assert abs(body.v) < 1e-6 and abs(body.w) < 1e-6, "the firmware watchdog stopped the unplugged robot"
+    tracks = read_run_csv(tmp_path / doc["log"])
+    assert _states(tracks, "R2", 12.0, 16.0) == {"running"}, "the other follower carries on"
+
+
+def test_bus_losing_the_leaders_posture_makes_followers_hold(tmp_path):
+    """1.5 s without the leader's postures: longer than the stale limit (0.5 s), shorter than lost (2 s)."""
+    exp = Experiment("H", "backwards", "paper", "bus loss")
+    seen = {}
+
+    def on_team(team):
+        def drop(key, data):
+            t0 = team.server.t0
+            return key.endswith("/posture/R1") and t0 is not None and 10.0 <= team.clock.now() - t0 < 11.5
+        team.hub.drop = drop
+
+    def during(team, t):
+        if 11.3 <= t < 11.4:
+            seen["v2"] = abs(team.emulator["R2"].body.v)
+
+    r = run_experiment(exp, tmp_path, duration_s=24.0, plots=False, on_team=on_team, during=during)
+    tracks = read_run_csv(tmp_path / r.document["log"])
+    for f in ("R2", "R3"):
+        assert _states(tracks, f, 8.0, 10.0) == {"running"}
+        held = _states(tracks, f, 10.7, 11.5)
+        assert held == {"holding"}, held
+        reasons = set(tracks[f]["reason"][(tracks[f].t > 10.7) & (tracks[f].t < 11.5)])
+        assert all("posture of leader R1 is" in x for x in reasons)
+        assert _states(tracks, f, 11.7, 24.0) == {"running"}, "resumes when fresh postures return"
+    assert seen["v2"] < 0.01, "a holding follower's robot stands"
+    assert r.document["lost"] == []
+
+
+def test_leader_stopping_stops_the_group(tmp_path):
+    exp = Experiment("S", "backwards", "paper", "leader stop")
+    seen = {}
+
+    def during(team, t):
+        if t >= 6.0 and "closed" not in seen:
+            team.agents["R1"].close("operator stopped the leader")
+            seen["closed"] = t
+        if t >= 9.0:
+            seen.setdefault("v", {n: abs(team.emulator[n].body.v) for n in ("R1", "R2", "R3")})
+
+    r = run_experiment(exp, tmp_path, duration_s=10.0, plots=False, during=during)
+    assert any(robot == "*" and "group stopped" in text for _, robot, text in r.document["events"])
+    assert max(seen["v"].values()) < 1e-3, seen["v"]
+    tracks = read_run_csv(tmp_path / r.document["log"])
+    for f in ("R2", "R3"):
+        assert _states(tracks, f, 7.0, 10.0) <= {"holding", "stopped"}
+
+
+def test_one_percent_corrupted_bytes_still_converge(tmp_path):
+    exp = Experiment("K", "backwards", "paper", "corrupted links")
+    settings = TeamSettings(faults={r: "corrupt=0.01" for r in ("R1", "R2", "R3")}, seed=3)
+    r = run_experiment(exp, tmp_path, duration_s=60.0, plots=False, settings=settings)
+    doc = r.document
+    assert sum(doc["lost_sips"].values()) > 100, "the links really lost SIPs"
+    sim = simulate(load_scenario("backwards"), "paper", duration=60.0).document()
+    for f in ("R2", "R3"):
+        assert doc["followers"][f]["phases"][0]["t_e"] is not None, f"{f} converged"
+        assert doc["followers"][f]["ie2"] == pytest.approx(sim["followers"][f]["ie2"], rel=0.15)
+    assert doc["lost"] == []
+
+
+def test_interrupt_keeps_the_log_and_reports(tmp_path):
+    exp = paper_experiments()[0]
+
+    def during(team, t):
+        if t >= 3.0:
+            raise KeyboardInterrupt
+
+    r = run_experiment(exp, tmp_path, plots=False, during=during)
+    assert r.document["interrupted"]
+    tracks = read_run_csv(r.log_path)
+    assert 2.9 <= tracks["R2"].t[-1] <= 3.1
