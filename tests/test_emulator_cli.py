@@ -103,7 +103,7 @@ def test_help_documents_every_option_and_bad_faults_are_refused():
     out = subprocess.run(CMD + ["--help"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0
     for option in ("--robot", "--pty", "--tcp", "--faults", "--seed", "--self-check", "--link-dir", "--room",
-                   "--wall", "--reset-baud", "--watchdog-ms", "--baud-sensitive", "drop=", "stall=", "unplug="):
+                   "--wall", "--reset-baud", "--watchdog-ms", "--baud-sensitive", "--slip", "--encoder-noise", "drop=", "stall=", "unplug="):
         assert option in out.stdout
     bad = subprocess.run(CMD + ["--faults", "drop=7", "--tcp", "0"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "drop" in bad.stderr

@@ -294,3 +294,29 @@ def test_baud_sensitive_pty_needs_the_right_rate():
         script.handshake()
         assert len(script.sips(3)) == 3
         script.close()
+
+
+def test_real_time_in_process_robot_streams_at_its_cycle():
+    with Emulator([RobotSpec("amigo-sh", name="rt")]) as emu:  # real clock, emu:// port
+        script = Script("emu://rt")
+        script.handshake()
+        stamps = [t for t, _ in script.sips(6)]
+        assert statistics.median([b - a for a, b in zip(stamps, stamps[1:])]) == pytest.approx(0.1, abs=0.03)
+        script.close()
+
+
+def test_close_releases_every_thread_pty_and_socket():
+    def fds():
+        return len(os.listdir("/proc/self/fd"))
+
+    before_fds, before_threads = fds(), threading.active_count()
+    for kind in ("pty", "tcp", "inproc"):
+        emu = Emulator(["amigo-sh", "p3dx-sh", "p3dx-sh"], endpoint=kind, tcp_port=0)
+        script = Script(emu.robots[0].url)
+        script.handshake()
+        script.sips(1)
+        script.close()
+        emu.close()
+        emu.close()  # idempotent
+    assert threading.active_count() == before_threads
+    assert fds() == before_fds

@@ -15,7 +15,9 @@ import threading
 import time
 from typing import Optional, Sequence
 
-from aria_link.emulator import DEFAULT_PORT, Emulator, FaultSpec, FaultSpecError, FirmwareSettings, RobotSpec, rectangle
+from aria_link.emulator import (
+    DEFAULT_PORT, Emulator, FaultSpec, FaultSpecError, FirmwareSettings, MotionNoise, RobotSpec, rectangle,
+)
 from aria_link.profiles import BUILTIN_NAMES, ProfileError, load_profile
 
 EPILOG = """\
@@ -95,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--watchdog-ms", type=int, metavar="MS",
                     help="firmware watchdog (ms without a packet before the robot stops; default: the "
                          "profile's, 2000; 0 = off)")
+    ap.add_argument("--slip", type=float, default=0.0, metavar="STD",
+                    help="random wheel slip, standard deviation as a fraction of each wheel's travel per 10 ms "
+                         "(seeded by --seed; affects the true pose, not the odometry)")
+    ap.add_argument("--encoder-noise", type=float, default=0.0, metavar="STD",
+                    help="random encoder error, fraction of each wheel's travel per 10 ms (affects the odometry)")
     ap.add_argument("--motors-enabled", action="store_true", help="motors enabled at power-on (default off)")
     ap.add_argument("--no-sonar", action="store_true", help="sonar off at power-on")
     ap.add_argument("--self-check", action="store_true",
@@ -130,8 +137,10 @@ def make_emulator(args: argparse.Namespace, endpoint: Optional[str] = None) -> E
             raise SystemExit(f"aria-emulator: two robots named {s.name!r}")
         names.append(s.name)
     faults = _faults_by_robot(args.faults, names)
-    for s in specs:
+    for i, s in enumerate(specs):
         s.faults = faults.get(s.name)
+        if args.slip or args.encoder_noise:
+            s.noise = MotionNoise(slip_std=args.slip, encoder_std=args.encoder_noise, seed=args.seed * 1000 + i + 1)
         s.settings = FirmwareSettings(reset_baud=args.reset_baud, watchdog_ms=args.watchdog_ms,
                                       motors_enabled=args.motors_enabled, sonar_enabled=not args.no_sonar)
     walls = list(rectangle(*args.room)) if args.room else []
