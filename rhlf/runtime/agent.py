@@ -75,9 +75,12 @@ class RobotAgent:
 
     def __init__(self, name: str, robot, bus: TeamBus, core: FollowerCore | LeaderCore,
                  settings: AgentSettings | None = None, runlog: RunLog | None = None,
-                 truth: Callable[[], tuple[float, float, float]] | None = None) -> None:
+                 truth: Callable[[], tuple[float, float, float]] | None = None,
+                 initial_pose: Pose | None = None) -> None:
         """
         :param robot: a connected client (``Robot.connect(...)``); the agent owns it and closes it.
+        :param initial_pose: world pose (m, rad) to start the estimator from at the first SIP, for a team
+            without a camera (robots placed by hand); otherwise the first camera fix initialises it.
         :param core: what to decide each cycle; a FollowerCore makes this robot a follower.
         :param truth: optional true pose source (emulator) for the log only.
         """
@@ -88,6 +91,7 @@ class RobotAgent:
         self.settings = settings or AgentSettings()
         self.runlog = runlog
         self.truth = truth
+        self.initial_pose = initial_pose
         self.role = "follower" if isinstance(core, FollowerCore) else "leader"
         self.estimator = PoseEstimator(self.settings.estimator)
         self.team = TeamView(self.settings.stale_after_s)
@@ -262,6 +266,9 @@ class RobotAgent:
         if sip.pose is not None:
             x_o, y_o, th_o = sip.pose
             self.estimator.add_odometry(t, x_o, y_o, th_o)
+            if self.initial_pose is not None and not self.estimator.initialised:
+                p = self.initial_pose
+                self.estimator.initialise(p.x, p.y, p.theta, t)
             self._last_sip = sip
         else:
             self.missed_sips += 1

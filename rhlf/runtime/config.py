@@ -38,6 +38,8 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
 
     [bus]
     backend = "zenoh"            # zenoh | inprocess (everything in one process)
+    server_mode = "router"       # the server routes between the agents (default); or "peer"
+    agent_mode = "client"        # agents are clients of the server (default); or "peer"
     listen = ["tcp/127.0.0.1:7447"]   # endpoints the *server* listens on
     connect = ["tcp/127.0.0.1:7447"]  # endpoints the *agents* connect to
     tls_root_ca = "..."  tls_certificate = "..."  tls_private_key = "..."
@@ -273,7 +275,7 @@ def is_loopback_endpoint(endpoint: str) -> bool:
 
 def _bus(d: Mapping, base: Path) -> BusConfig:
     w = "bus."
-    _unknown(d, {"backend", "mode", "listen", "connect", "tls_root_ca", "tls_certificate", "tls_private_key",
+    _unknown(d, {"backend", "server_mode", "agent_mode", "listen", "connect", "tls_root_ca", "tls_certificate", "tls_private_key",
                  "tls_client_auth", "user", "password", "dictionary_file", "team_key_file",
                  "allow_plaintext_network"}, w)
     backend = _str(d, "backend", w, "inprocess", BUS_BACKENDS)
@@ -314,9 +316,11 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
     if backend == "zenoh" and not listen and not connect:
         listen = connect = ("tcp/127.0.0.1:7447",)
     common = dict(tls_client_auth=client_auth, user=user, password=password, **tls)
-    server = ZenohSettings(mode=_str(d, "mode", w, "peer", ("peer", "client", "router")), listen=listen,
+    # a star like the paper's: the server routes, the agents are clients of it (peers would need to reach
+    # each other directly, which explicit endpoints without scouting do not give them)
+    server = ZenohSettings(mode=_str(d, "server_mode", w, "router", ("peer", "router")), listen=listen,
                            connect=(), dictionary_file=dictionary, **common)
-    agent = ZenohSettings(mode=_str(d, "mode", w, "peer", ("peer", "client", "router")), listen=(),
+    agent = ZenohSettings(mode=_str(d, "agent_mode", w, "client", ("peer", "client")), listen=(),
                           connect=connect or listen, **common)
     return BusConfig(backend, server, agent, key)
 

@@ -36,7 +36,7 @@ from rhlf.leader import LeaderProgram
 from rhlf.scenario import Scenario
 
 from .agent import AgentSettings, RobotAgent, make_core
-from .bus import InProcessBus, InProcessHub
+from .bus import InProcessBus, InProcessHub, TeamBus
 from .runlog import RunLog
 from .server import Fix, GroupServer
 
@@ -94,7 +94,12 @@ class RunOutcome:
 class EmulatedTeam:
     """A scenario's team on the emulator (see the module docstring). Use as a context manager."""
 
-    def __init__(self, scenario: Scenario, settings: TeamSettings | None = None, runlog: RunLog | None = None) -> None:
+    def __init__(self, scenario: Scenario, settings: TeamSettings | None = None, runlog: RunLog | None = None,
+                 bus_factory: Callable[[str], TeamBus] | None = None, server_id: str = "server") -> None:
+        """
+        :param bus_factory: makes the bus endpoint of the server (called with ``server_id``) and of each robot
+            (called with its name); default: endpoints on one :class:`InProcessHub` (:attr:`hub`).
+        """
         self.scenario = scenario
         self.settings = s = settings or TeamSettings()
         self.runlog = runlog
@@ -111,7 +116,9 @@ class EmulatedTeam:
                                     noise_std_m=s.camera.noise_std_m, noise_std_rad=s.camera.noise_std_rad,
                                     outlier_fraction=s.camera.outlier_fraction, seed=s.camera.seed)
         self.hub = InProcessHub()
-        self.server = GroupServer("server", InProcessBus(self.hub), scenario.schedule, self.clock.now,
+        self._bus = bus_factory or (lambda _name: InProcessBus(self.hub))
+        self.buses: list[TeamBus] = []
+        self.server = GroupServer(server_id, self._new_bus(server_id), scenario.schedule, self.clock.now,
                                   lost_after_s=s.lost_after_s, camera_poll=self._camera_fixes,
                                   start_delay_s=scenario.dt)
         self.robots: dict[str, Robot] = {}
@@ -121,6 +128,11 @@ class EmulatedTeam:
         self._connect()
 
     # ------------------------------------------------------------------ set-up
+    def _new_bus(self, name: str) -> TeamBus:
+        bus = self._bus(name)
+        self.buses.append(bus)
+        return bus
+
     def _camera_fixes(self, now: float) -> list[Fix]:
         return [Fix(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, f.std_m, f.std_rad)
                 for f in self.camera.poll(now)]
@@ -170,7 +182,7 @@ class EmulatedTeam:
             core = make_core(name, self.scenario.schedule, s.gains, program, s.limits,
                              s.bearing or self.scenario.bearing, self.scenario.dt, end_s=self.scenario.duration)
             truth = (lambda n=name: self.emulator[n].true_pose)
-            self.agents[name] = RobotAgent(name, self.robots[name], InProcessBus(self.hub), core, settings,
+            self.agents[name] = RobotAgent(name, self.robots[name], self._new_bus(name), core, settings,
                                            self.runlog, truth)
 
     # ------------------------------------------------------------------ lock-step
@@ -268,7 +280,7 @@ class EmulatedTeam:
         for r in self.robots.values():
             r.close()
         self.emulator.close()
-        for b in [self.server.bus]:
+        for b in self.buses:
             b.close()
 
     def __enter__(self) -> "EmulatedTeam":

@@ -67,14 +67,16 @@ def _range(r) -> str:
 
 def summary_table(docs: Iterable[Mapping]) -> str:
     """A plain-text table: per experiment, follower and phase the settling times, ∫|e|² and gain ranges."""
-    head = (f"{'exp':<4}{'scenario':<10}{'gains':<9}{'robot':<6}{'phase':<12}{'|e_y|<2cm':>10}{'|e|<0.05':>10}"
+    docs = list(docs)
+    w = max([4] + [len(str(d.get("experiment", ""))) + 1 for d in docs])
+    head = (f"{'exp':<{w}}{'scenario':<10}{'gains':<9}{'robot':<6}{'phase':<12}{'|e_y|<2cm':>10}{'|e|<0.05':>10}"
             f"{'int|e|^2':>10}  {'k_x':<11}{'k_theta':<11}")
     lines = [head, "-" * len(head)]
     for d in docs:
         for name, f in d["followers"].items():
             for i, ph in enumerate(f["phases"]):
                 first = i == 0
-                lines.append(f"{d.get('experiment', '') if first else '':<4}{d['scenario'] if first else '':<10}"
+                lines.append(f"{d.get('experiment', '') if first else '':<{w}}{d['scenario'] if first else '':<10}"
                              f"{d['gains'] if first else '':<9}{name if first else '':<6}{ph['name']:<12}"
                              f"{_s(ph['t_ey']):>10}{_s(ph['t_e']):>10}"
                              f"{(format(f['ie2'], '.3f') if first else ''):>10}  "

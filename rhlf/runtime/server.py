@@ -70,6 +70,7 @@ class GroupServer:
         """(team time s, robot, what) for every robot lost or back, and group stops."""
         self.group_stopped: str | None = None
         self.fixes_sent = 0
+        self._teleop: tuple[float, float] | None = None
         self._fix_queue: list[Fix] = []
         self._seq = 0
         self._last_formation = -1e18
@@ -114,6 +115,10 @@ class GroupServer:
         """Send a command (``start``, ``stop``, ``resume``, ``teleop`` with v m/s and w rad/s, ``shutdown``)."""
         self._send("command", {"target": target, "action": action, **fields})
 
+    def teleop(self, v: float | None, w: float = 0.0) -> None:
+        """Drive the group leader by hand: (v m/s, w rad/s) re-sent every step until changed; None ends it."""
+        self._teleop = None if v is None else (float(v), float(w))
+
     def stop_group(self, reason: str) -> None:
         """Stop every robot (the leader first); kept in :attr:`group_stopped`."""
         if self.group_stopped is None:
@@ -157,6 +162,8 @@ class GroupServer:
                 self.lost_events.append((now, r, "back"))
                 log.warning("server: robot %s back", r)
         gl = self.schedule.group_leader
+        if self._teleop is not None and self.group_stopped is None:
+            self.command("teleop", gl, v=self._teleop[0], w=self._teleop[1])
         st = states.get(gl)
         if self.t0 is not None and self.group_stopped is None and (gl in self.lost or (st and st[0] in DOWN_STATES)):
             self.stop_group(f"group leader {gl} " + ("lost" if gl in self.lost else f"{st[0]}: {st[1]}"))

@@ -1,0 +1,314 @@
+"""``rhlf run CONFIG.toml``: the formation runtime for a lab, from a validated :class:`~rhlf.runtime.config.LabConfig`.
+
+Roles (one process may play all of them):
+
+``all`` (default)
+    The group server, the camera source and every robot's agent in this process: robots cabled to one PC, or
+    the built-in emulator (``emu://`` ports). With ``team.clock = "virtual"`` (emulated robots only) the run is
+    the demo's deterministic lock-step, faster than real time.
+``server``
+    The group server and the camera source (``udp``: fixes from the image workstation; ``none``: no camera,
+    the agents start from the scenario's initial poses). With ``leader.source = "teleop"`` it reads lines
+    ``V W`` (m/s, rad/s) from standard input and drives the group leader with them; ``stop`` or an empty line
+    stops it.
+``agent``
+    One robot's agent (``--robot NAME``): its client on its port, its estimator, its control loop.
+
+Every role stops its robots on every way out (end of the run, Ctrl-C, SIGTERM, an error): agents close their
+clients (zero velocity, motors off, CLOSE); the server, when it exits, first sends ``stop`` to everyone.
+Time: wall-clock time (:class:`WallClock`, seconds since the epoch) in real runs, so agents on different
+computers compare posture times; keep the lab's clocks synchronised (chrony/NTP, well inside
+``team.stale_after_s``).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from aria_link.client.robot import Robot
+
+from .agent import AgentSettings, RobotAgent, make_core
+from .bus import InProcessBus, InProcessHub, TeamBus
+from .config import LabConfig
+from .demo import write_summary
+from .emulated import CameraSettings, EmulatedTeam, TeamSettings
+from .messages import Codec
+from .plots import plot_run, plotting_available
+from .report import run_document, summary_table
+from .runlog import RunLog, read_run_csv
+from .server import Fix, GroupServer
+
+log = logging.getLogger(__name__)
+
+ROLES = ("all", "server", "agent")
+
+
+class WallClock:
+    """Wall-clock time (s since the epoch): one time base for a team spread over several computers."""
+
+    is_virtual = False
+
+    def now(self) -> float:
+        return time.time()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+    def wait(self, condition: threading.Condition, timeout: float) -> bool:
+        return condition.wait(max(0.0, timeout))
+
+
+@dataclass
+class LabResult:
+    """What a run left: its document (None for an agent-only or server-only role), log file, wall time (s)."""
+
+    document: dict | None
+    log_path: Path | None
+    wall_s: float
+    events: list = field(default_factory=list)
+
+
+def bus_factory(cfg: LabConfig, hub: InProcessHub | None = None):
+    """A function making the bus endpoint of one component (the server's id or a robot name)."""
+    codec = Codec(cfg.bus.team_key)
+    if cfg.bus.backend == "inprocess":
+        hub = hub or InProcessHub()
+        return lambda name: InProcessBus(hub, cfg.prefix, codec)
+    from .zenoh_bus import ZenohBus
+    return lambda name: ZenohBus(cfg.bus.server if name == cfg.server_id else cfg.bus.agent, cfg.prefix, codec)
+
+
+def _install_sigterm() -> None:
+    """SIGTERM (systemd stop, kill) ends the run like Ctrl-C, so every robot is stopped on the way out."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        def handler(signum, frame):  # noqa: ARG001
+            raise KeyboardInterrupt
+        signal.signal(signal.SIGTERM, handler)
+
+
+def run_lab(cfg: LabConfig, role: str = "all", robot: str | None = None, out_dir: str | Path | None = None,
+            duration_s: float | None = None, stream: TextIO | None = sys.stderr,
+            stop: threading.Event | None = None) -> LabResult:
+    """Run the configured team (see the module docstring). ``stop`` ends a real-time run early."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    if role == "agent" and robot not in cfg.robots:
+        raise ValueError(f"--role agent needs --robot, one of {', '.join(cfg.robots)}")
+    if role != "all" and any(r.emulated for r in cfg.robots.values()):
+        raise ValueError("emu:// robots live inside one process: run them with --role all (or use the TCP emulator, "
+                         "aria-emulator --tcp, and socket:// ports)")
+    out = Path(out_dir or cfg.log_dir or "rhlf-run")
+    duration = duration_s if duration_s is not None else cfg.duration_s
+    _install_sigterm()
+    if role == "all" and cfg.clock == "virtual":
+        return _run_virtual(cfg, out, duration, stream, stop)
+    return _run_real_time(cfg, role, robot, out, duration, stream, stop)
+
+
+def _team_settings(cfg: LabConfig) -> TeamSettings:
+    profiles = {n: r.profile for n, r in cfg.robots.items() if r.profile}
+    c = cfg.camera
+    return TeamSettings(gains=cfg.gains, bearing=cfg.bearing, profiles=profiles, faults=dict(cfg.emulator_faults),
+                        seed=cfg.emulator_seed, stale_after_s=cfg.stale_after_s, lost_after_s=cfg.lost_after_s,
+                        leader_program=cfg.leader_program,
+                        camera=CameraSettings(frame_rate_hz=c.frame_rate_hz, latency_s=c.latency_s,
+                                              noise_std_m=c.noise_std_m, noise_std_rad=c.noise_std_rad, seed=c.seed))
+
+
+def _finish(cfg: LabConfig, csv_path: Path, out: Path, extra: dict, stream: TextIO | None) -> dict:
+    tracks = read_run_csv(csv_path)
+    doc = run_document(cfg.scenario, cfg.gains, cfg.bearing.value, tracks, extra)
+    write_summary(out, [doc])
+    if plotting_available():
+        plot_run(cfg.scenario, tracks, out, csv_path.stem, f"{cfg.name}: {cfg.scenario.name}, {cfg.gains} gains",
+                 cfg.bearing)
+    if stream is not None:
+        stream.write(summary_table([doc]) + "\n")
+    return doc
+
+
+def _run_virtual(cfg: LabConfig, out: Path, duration: float, stream: TextIO | None,
+                 stop: threading.Event | None) -> LabResult:
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / f"{cfg.name}_{cfg.scenario.name}_{cfg.gains}.csv"
+    wall0 = time.perf_counter()
+    with RunLog(csv_path) as runlog, \
+            EmulatedTeam(cfg.scenario, _team_settings(cfg), runlog, bus_factory(cfg), cfg.server_id) as team:
+        outcome = team.run(duration, _progress(stream), stop)
+        lost_sips = dict(team.lost_sips)
+    wall = time.perf_counter() - wall0
+    extra = {"experiment": cfg.name, "title": cfg.source, "wall_time_s": wall, "t_end": outcome.t_end,
+             "interrupted": outcome.interrupted, "lost": outcome.lost,
+             "events": [[round(t, 3), r, x] for t, r, x in outcome.events], "lost_sips": lost_sips,
+             "log": csv_path.name}
+    return LabResult(_finish(cfg, csv_path, out, extra, stream), csv_path, wall, outcome.events)
+
+
+def _progress(stream: TextIO | None):
+    state = {"next": 0.0}
+
+    def report(t: float, duration: float) -> None:
+        if stream is not None and (t >= state["next"] or t >= duration - 1e-9):
+            stream.write(f"t = {t:6.1f}/{duration:.0f} s\n")
+            stream.flush()
+            state["next"] = t + 10.0
+    return report
+
+
+def _camera_source(cfg: LabConfig, server: GroupServer, truth=None, clock=None):
+    """Start the configured camera source feeding ``server``; returns (poll function or None, closer)."""
+    c = cfg.camera
+    if c.source == "udp":
+        from .camera_udp import CameraUdpReceiver
+
+        def on_fix(rx) -> None:
+            m = rx.msg
+            std_m = math.sqrt(m.cov[0][0]) if m.cov else None
+            std_r = math.sqrt(m.cov[2][2]) if m.cov and len(m.cov) == 3 else None
+            server.add_fix(Fix(m.robot, rx.t_image_local_s, m.x_m, m.y_m, m.theta_rad, std_m, std_r))
+
+        rx = CameraUdpReceiver(on_fix, host=c.udp_host, port=c.udp_port, clock=clock.now if clock else time.time)
+        rx.start()
+        return None, rx.stop
+    if c.source == "emulated":
+        from aria_link.emulator.camera import CeilingCamera, FieldOfView
+        cam = CeilingCamera(truth, clock=clock.now, field_of_view=FieldOfView(-100, 100, -100, 100),
+                            frame_rate_hz=c.frame_rate_hz, latency_s=c.latency_s, noise_std_m=c.noise_std_m,
+                            noise_std_rad=c.noise_std_rad, seed=c.seed)
+        return (lambda now: [Fix(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, f.std_m, f.std_rad)
+                             for f in cam.poll(now)]), (lambda: None)
+    return None, (lambda: None)
+
+
+def _teleop_reader(server: GroupServer, stream_in: TextIO, stop: threading.Event) -> threading.Thread:
+    """Read ``V W`` lines (m/s, rad/s) from ``stream_in`` and drive the group leader with them."""
+    def main() -> None:
+        for line in stream_in:
+            if stop.is_set():
+                return
+            parts = line.split()
+            if not parts or parts[0].lower() == "stop":
+                server.teleop(0.0, 0.0)
+                continue
+            try:
+                v, w = float(parts[0]), float(parts[1]) if len(parts) > 1 else 0.0
+            except ValueError:
+                log.warning("teleop: expected 'V W' in m/s and rad/s, got %r", line.strip())
+                continue
+            if math.isfinite(v) and math.isfinite(w):
+                server.teleop(v, w)
+    th = threading.Thread(target=main, name="teleop-stdin", daemon=True)
+    th.start()
+    return th
+
+
+def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, duration: float,
+                   stream: TextIO | None, stop: threading.Event | None) -> LabResult:
+    stop = stop or threading.Event()
+    clock = WallClock()
+    make_bus = bus_factory(cfg)
+    buses: list[TeamBus] = []
+    closers: list = []
+    agents: dict[str, RobotAgent] = {}
+    server: GroupServer | None = None
+    emulator = None
+    runlog: RunLog | None = None
+    csv_path: Path | None = None
+    wall0 = time.perf_counter()
+    names = list(cfg.robots) if role == "all" else ([only] if role == "agent" else [])
+    try:
+        if names and any(cfg.robots[n].emulated for n in names):
+            from aria_link.emulator import Emulator, RobotSpec
+            specs = [RobotSpec(cfg.robots[n].profile or ("amigo-sh" if n == cfg.scenario.group_leader else "p3dx-sh"),
+                               name=cfg.robots[n].port[len("emu://"):], faults=cfg.emulator_faults.get(n),
+                               pose=(cfg.scenario.robots[n].x, cfg.scenario.robots[n].y, cfg.scenario.robots[n].theta))
+                     for n in names]
+            emulator = Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
+        if role in ("all", "server"):
+            buses.append(make_bus(cfg.server_id))
+            server = GroupServer(cfg.server_id, buses[-1], cfg.scenario.schedule, clock.now,
+                                 lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt)
+            truth = None
+            if emulator is not None:
+                port_to_name = {cfg.robots[n].port[len("emu://"):]: n for n in names}
+                truth = lambda: {port_to_name[k]: v for k, v in emulator.true_poses().items()}  # noqa: E731
+            poll, close_camera = _camera_source(cfg, server, truth, clock)
+            server.camera_poll = poll
+            closers.append(close_camera)
+            if cfg.leader_source == "teleop":
+                _teleop_reader(server, sys.stdin, stop)
+        if names:
+            out.mkdir(parents=True, exist_ok=True)
+            csv_path = out / (f"{cfg.name}_{cfg.scenario.name}_{cfg.gains}.csv" if role == "all"
+                              else f"{cfg.name}_{only}.csv")
+            runlog = RunLog(csv_path)
+            settings = AgentSettings(stale_after_s=cfg.stale_after_s, dt=cfg.scenario.dt, server_id=cfg.server_id)
+            for n in names:
+                rc = cfg.robots[n]
+                robot = Robot.connect(rc.port, baud=rc.baud, profile=rc.profile, clock=clock, name=n,
+                                      handle_signals=False)
+                core = make_core(n, cfg.scenario.schedule, cfg.gains,
+                                 None if cfg.leader_source == "teleop" else cfg.leader_program,
+                                 bearing=cfg.bearing, dt=cfg.scenario.dt, end_s=duration)
+                buses.append(make_bus(n))
+                truth_n = (lambda port=rc.port[len("emu://"):]: emulator[port].true_pose) \
+                    if emulator is not None and rc.emulated else None
+                agents[n] = RobotAgent(n, robot, buses[-1], core, settings, runlog, truth_n,
+                                       initial_pose=cfg.scenario.robots[n] if cfg.camera.source == "none" else None)
+        report = _progress(stream)
+        next_step = clock.now()
+        while not stop.is_set():
+            if server is not None:
+                server.step()
+                if server.t0 is not None:
+                    ts = clock.now() - server.t0
+                    report(max(ts, 0.0), duration)
+                    if ts >= duration:
+                        break
+            elif agents:
+                a = next(iter(agents.values()))
+                if a.closed or (a.core.t0 is not None and clock.now() - a.core.t0 >= duration):
+                    break
+            next_step += cfg.scenario.dt
+            delay = next_step - clock.now()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                next_step = clock.now()
+    except KeyboardInterrupt:
+        log.warning("interrupted: stopping every robot")
+    finally:
+        if server is not None:
+            server.command("stop", "*")
+        for a in agents.values():
+            a.close("run ended")
+        if server is not None:
+            server.command("shutdown", "*")
+        for c in closers:
+            c()
+        for b in buses:
+            b.close()
+        if emulator is not None:
+            emulator.close()
+        if runlog is not None:
+            runlog.close()
+    wall = time.perf_counter() - wall0
+    events = sorted((server.lost_events if server else []) + [(t, n, x) for n, a in agents.items() for t, x in a.events])
+    doc = None
+    if role == "all" and csv_path is not None and csv_path.stat().st_size > 0:
+        extra = {"experiment": cfg.name, "title": cfg.source, "wall_time_s": wall, "interrupted": stop.is_set(),
+                 "lost": sorted({r for _, r, w in (server.lost_events if server else []) if w.startswith("lost")}),
+                 "events": [[round(t, 3), r, x] for t, r, x in events], "log": csv_path.name}
+        try:
+            doc = _finish(cfg, csv_path, out, extra, stream)
+        except (ValueError, KeyError) as exc:        # too short a run to measure
+            log.warning("no metrics for this run: %s", exc)
+    return LabResult(doc, csv_path, wall, events)
