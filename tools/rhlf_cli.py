@@ -14,6 +14,7 @@ import sys
 SUBCOMMANDS = (
     "rhlf_simulate",
     "rhlf_demo",
+    "rhlf_run",
 )
 
 
