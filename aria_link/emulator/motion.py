@@ -176,12 +176,9 @@ class DiffDrive:
         self.set_rot_velocity((right_mps - left_mps) / self.track_m)
 
     def move(self, distance_m: float) -> None:
-        """MOVE: translate by a relative distance (m), then hold."""
-        if self.trans_mode == "move":
-            self.move_left_m += distance_m
-        else:
-            self.trans_mode = "move"
-            self.move_left_m = distance_m
+        """MOVE: translate by ``distance_m`` (m) from where the robot is now, then hold there."""
+        self.trans_mode = "move"
+        self.move_left_m = distance_m
 
     def set_heading(self, heading_rad: float) -> None:
         """HEAD: turn to an absolute heading of the odometry frame (rad) the short way, then hold."""
