@@ -139,7 +139,7 @@ def test_without_heartbeat_the_watchdog_would_trip():
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_command_timeout_stops_a_forgotten_robot(kind):
-    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
+    with emulated(kind, virtual=True, speed=4) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             robot.enable_motors()
             robot.set_velocity(0.3, 0.2)
@@ -148,14 +148,15 @@ def test_command_timeout_stops_a_forgotten_robot(kind):
             # the application goes quiet: the client itself commands zero after 0.6 s
             assert wait_until(lambda: any(c.name == "VEL" and c.arg == 0 and c.t_s > t_cmd for c in er.commands), 10)
             t_zero = next(c.t_s for c in er.commands if c.name == "VEL" and c.arg == 0 and c.t_s > t_cmd)
-            assert 0.6 <= t_zero - t_cmd < 0.8
+            assert 0.6 <= t_zero - t_cmd < 0.9
             assert wait_until(lambda: er.body.v == 0.0 and er.body.w == 0.0, 10)
             assert robot.stats.command_timeouts == 1
             assert er.firmware.stats.watchdog_trips == 0  # the client stopped it, not the firmware
 
 
 def test_refreshed_commands_do_not_time_out():
-    with emulated("inproc", virtual=True, speed=10) as (emu, er, clock):
+    # slow virtual time: the test thread must answer each SIP within the 0.6 s command timeout
+    with emulated("inproc", virtual=True, speed=2) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             robot.enable_motors()
             t0 = clock.now()

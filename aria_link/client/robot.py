@@ -153,7 +153,7 @@ class Robot:
         self._link_state = LinkState.CONNECTING
         self._link_reason = "connecting"
         self._closing = False
-        self._tracking = False
+        self._tracking_session: int | None = None  # the session whose SIPs update the state
         self._reader: threading.Thread | None = None
         self._keeper: threading.Thread | None = None
 
@@ -262,6 +262,23 @@ class Robot:
             self._parser = parser
         ch = PacketChannel(link, self.clock, parser, on_packet=lambda p, t: self._on_packet(p, t, session))
         try:
+            self._handshake(ch, link, session, first)
+        except BaseException:
+            self._end_session(session, parser)
+            raise
+        self._start_reader(link, parser, session)
+        with self._lock:
+            self._set_link_state(LinkState.CONNECTED, "handshake complete")
+            self._motion.clear()
+            self._last_tx_t = self.clock.now()
+            self._reapply_settings()
+        ident = self.identity
+        log.info("%s: connected to %r (%s %s), profile %s, %d baud%s", self.name, ident.name,
+                 ident.robot_type, ident.subtype, self.profile.subtype, link.baud,
+                 "" if self.config else ", no CONFIG")
+
+    def _handshake(self, ch: PacketChannel, link: Link, session: int, first: bool) -> None:
+        try:
             if self._autobaud:
                 autodetect_baud(ch, self._hs)
                 self._base_baud = link.baud
@@ -296,21 +313,28 @@ class Robot:
         with self._lock:
             if self._closing or session != self._session:
                 raise ConnectError(f"{self.url}: closed during the handshake")
-        self._start_reader(link, parser, session)
+
+    def _end_session(self, session: int, parser: PacketParser) -> None:
+        """A session's packets stop counting: marks the capture and keeps the parser's counts.
+
+        Run by the session's reader when it stops (or by the handshake that failed), so that the
+        capture's ``untrack`` marker comes after every chunk whose SIPs the state took in.
+        """
         with self._lock:
-            self._set_link_state(LinkState.CONNECTED, "handshake complete")
-            self._motion.clear()
-            self._last_tx_t = self.clock.now()
-            self._reapply_settings()
-        log.info("%s: connected to %r (%s %s), profile %s, %d baud%s", self.name, identity.name,
-                 identity.robot_type, identity.subtype, self.profile.subtype, link.baud,
-                 "" if self.config else ", no CONFIG")
+            tracked = self._tracking_session == session
+            if tracked:
+                self._tracking_session = None
+            if self._parser is parser:
+                self._add_parser_stats(parser.stats)
+                self._parser = None
+        if tracked and self.capture is not None:
+            self.capture.mark(self.clock.now(), "untrack")
 
     def _start_tracking(self, session: int) -> None:
         with self._lock:
             if session != self._session:
                 return
-            self._tracking = True
+            self._tracking_session = session
         if self.capture is not None:
             self.capture.mark(self.clock.now(), f"track {self.profile.subtype}")
 
@@ -322,23 +346,25 @@ class Robot:
 
     # ------------------------------------------------------------------ reader thread
     def _reader_main(self, link: Link, parser: PacketParser, session: int) -> None:
-        while True:
-            if self._closing or session != self._session:
-                return
-            try:
-                t, data = link.read()
-            except LinkError as exc:
-                if not self._closing:
-                    self._lost(f"port failed: {exc}", session)
-                return
-            if not data:
-                continue
-            for packet in parser.feed(data, now=t):
-                self._on_packet(packet, t, session)
+        try:
+            while not self._closing and session == self._session:
+                try:
+                    t, data = link.read()
+                except LinkError as exc:
+                    if not self._closing:
+                        self._lost(f"port failed: {exc}", session)
+                    return
+                if data:
+                    # a chunk read is processed whole, even if the link was declared lost meanwhile:
+                    # the capture has it before the untrack marker, so a replay takes it in too
+                    for packet in parser.feed(data, now=t):
+                        self._on_packet(packet, t, session)
+        finally:
+            self._end_session(session, parser)
 
     def _on_packet(self, packet: Packet, t: float, session: int) -> None:
         """Every packet of a session (handshake and reader); only tracked ones update the state."""
-        if not self._tracking or session != self._session:
+        if session != self._tracking_session:
             return
         kind = packet.type
         try:
@@ -440,6 +466,9 @@ class Robot:
             return
         self._attempts_this_outage += 1
         self._counts["reconnect_attempts"] += 1
+        old = self._reader
+        if old is not None and old is not threading.current_thread():
+            old.join(timeout=2.0)  # it stops after its current chunk (one read timeout at most)
         self._close_link()
         try:
             link = self._open_link()
@@ -520,20 +549,14 @@ class Robot:
         with self._lock:
             if session != self._session or self._link_state not in _UP or self._closing:
                 return
-            self._session += 1  # the reader of the old session stops
-            self._tracking = False
+            self._session += 1  # the reader of the old session stops after its current chunk
             self._motion.clear()  # nothing resumes after a reconnect
             self._counts["link_losses"] += 1
             self._attempts_this_outage = 0
             self._attempt_delay = self._backoff[0]
             self._next_attempt = self.clock.now()
-            if self._parser is not None:
-                self._add_parser_stats(self._parser.stats)
-                self._parser = None
             self._set_link_state(LinkState.LOST, reason)
         log.warning("%s: link lost: %s", self.name, reason)
-        if self.capture is not None:
-            self.capture.mark(self.clock.now(), "untrack")
         with self._cond:
             self._cond.notify_all()
         with self._keeper_cond:
@@ -835,7 +858,6 @@ class Robot:
             self._closing = True
             link = self._link
             connected = self._link_state in _UP
-            self._tracking = False
         if link is not None and connected:
             try:
                 link.write(VEL0 + RVEL0 + encode_command(Command.ENABLE, 0))
@@ -847,12 +869,7 @@ class Robot:
                     link.set_baud(self._base_baud)
             except (LinkError, ValueError) as exc:
                 log.warning("%s: could not send the closing commands: %s", self.name, exc)
-        if self.capture is not None and connected:
-            self.capture.mark(self.clock.now(), "untrack")
         with self._lock:
-            if self._parser is not None:
-                self._add_parser_stats(self._parser.stats)
-                self._parser = None
             self._session += 1
             self._set_link_state(LinkState.CLOSED, "closed by the application")
         self._close_link()
