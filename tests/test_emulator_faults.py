@@ -138,7 +138,6 @@ def run_noisy_session(seed: int):
     with Emulator([RobotSpec("p3dx-sh", name="noisy")], clock=VirtualClock(), faults=spec, seed=seed) as emu:
         port = serial.serial_for_url("emu://noisy", timeout=0)
         received = bytearray()
-        sent = set()
         for i in range(400):
             cmd = (encode_command(k) for k in (0, 1, 2)) if i % 40 == 0 else ()
             for frame in list(cmd) + [encode_command(C.OPEN, 1), encode_command(C.ENABLE, 1),

@@ -297,7 +297,7 @@ def test_baud_sensitive_pty_needs_the_right_rate():
 
 
 def test_real_time_in_process_robot_streams_at_its_cycle():
-    with Emulator([RobotSpec("amigo-sh", name="rt")]) as emu:  # real clock, emu:// port
+    with Emulator([RobotSpec("amigo-sh", name="rt")]):  # real clock, emu:// port
         script = Script("emu://rt")
         script.handshake()
         stamps = [t for t, _ in script.sips(6)]

@@ -14,7 +14,6 @@ endpoints that know the client's rate take part (a pty, an ``emu://`` port; not 
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Optional
 
