@@ -14,7 +14,7 @@ differencing consecutive samples (used by the `fast` mode's prediction).
 """
 from __future__ import annotations
 
-import math
+import time
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -98,6 +98,7 @@ class FollowerController:
         self.policy.reset()
         self._v_prev, self._w_prev = v, w
         self._last: tuple[float, DesiredState, float] | None = None   # (t, desired, since)
+        self._states: tuple[float, dict] | None = None                # (t, states) for leader accelerations
 
     def desired(self, t: float, leaders: Mapping[str, RobotState]) -> DesiredState:
         """Desired posture and motion at time t (s) from the leaders' states."""
@@ -117,13 +118,24 @@ class FollowerController:
             wd_rate = min(max((ds.w_d - self._last[1].w_d) / span, -lim), lim)
         e = tracking_error(pose, ds.pose)
         path = None
+        t_pred = time.perf_counter()
         if getattr(self.policy, "team_prediction", False):
             n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
+            rates = {}
+            if self._states is not None and t > self._states[0] and getattr(self.policy, "predict_leader", False):
+                span = t - self._states[0]
+                for r, st in leaders.items():
+                    old = self._states[1].get(r)
+                    if old is not None:
+                        rates[r] = (min(max((st.v - old.v) / span, -self.limits.a_max), self.limits.a_max),
+                                    min(max((st.w - old.w) / span, -self.limits.alpha_max), self.limits.alpha_max))
+            self._states = (t, dict(leaders))
             predicted = predict_team(self.schedule, t, leaders, active.new.leaders, n, pdt, self.bearing,
-                                     self.limits)
+                                     self.limits, rates=rates)
             if all(r in predicted for r in active.new.leaders) and (active.old is None or
                                                                     all(r in predicted for r in active.old.leaders)):
                 path = desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing)
+        t_pred = time.perf_counter() - t_pred if path is not None else 0.0
         ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed, path)
         decision = self.policy.select(ctx)
         v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
@@ -131,5 +143,5 @@ class FollowerController:
         self._v_prev, self._w_prev = v, w
         self._last = (t, ds, active.since)
         info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
-                        decision.predicted_cost, decision.decision_time_s, changed)
+                        decision.predicted_cost, decision.decision_time_s + t_pred, changed)
         return Command(v, w, info)
