@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         print("rhlf run: --duration must be > 0", file=sys.stderr)
         return 2
     try:
-        result = run_lab(cfg, args.role, args.robot, args.out, args.duration)
+        result = run_lab(cfg, args.role, args.robot, args.out, args.duration, stream=sys.stderr)
     except ValueError as exc:
         print(f"rhlf run: {exc}", file=sys.stderr)
         return 2

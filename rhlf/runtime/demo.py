@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,7 +74,7 @@ class ExperimentResult:
 class Progress:
     """Progress lines on a stream: one per ``every_s`` of schedule time, overwritten in place on a terminal."""
 
-    def __init__(self, stream: TextIO | None = sys.stderr, every_s: float = 10.0) -> None:
+    def __init__(self, stream: TextIO | None = None, every_s: float = 10.0) -> None:
         self.stream = stream
         self.every_s = every_s
         self._next = 0.0
@@ -142,7 +141,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
 
 
 def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | None = None,
-             keys: str = "ABC", plots: bool = True, stream: TextIO | None = sys.stderr,
+             keys: str = "ABC", plots: bool = True, stream: TextIO | None = None,
              settings_for: Callable[[Experiment], TeamSettings] | None = None) -> list[ExperimentResult]:
     """Run the experiments named in ``keys`` in order, write ``summary.json`` after each, return the results."""
     out = Path(out_dir)

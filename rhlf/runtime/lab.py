@@ -95,7 +95,7 @@ def _install_sigterm() -> None:
 
 
 def run_lab(cfg: LabConfig, role: str = "all", robot: str | None = None, out_dir: str | Path | None = None,
-            duration_s: float | None = None, stream: TextIO | None = sys.stderr,
+            duration_s: float | None = None, stream: TextIO | None = None,
             stop: threading.Event | None = None) -> LabResult:
     """Run the configured team (see the module docstring). ``stop`` ends a real-time run early."""
     if role not in ROLES:

@@ -1,0 +1,58 @@
+"""``rhlf run`` and ``rhlf demo`` from the command line: validation first, then the run, in virtual and real time."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from aria_tools.rhlf_cli import main
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def test_invalid_config_fails_before_anything_moves(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text((EXAMPLES / "lab-emulated.toml").read_text().replace('gains = "paper"', 'gains = "turbo"'))
+    assert main(["run", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "scenario.gains: must be one of constant, paper, fast; got 'turbo'" in err
+    assert not (tmp_path / "runs").exists(), "nothing was started or written"
+
+
+def test_check_only(capsys):
+    assert main(["run", str(EXAMPLES / "lab-emulated.toml"), "--check"]) == 0
+    assert "robots R1 on emu://R1" in capsys.readouterr().err
+
+
+def test_run_emulated_config_in_virtual_time(tmp_path, capsys):
+    assert main(["run", str(EXAMPLES / "lab-emulated.toml"), "--duration", "5", "--out", str(tmp_path)]) == 0
+    docs = json.loads((tmp_path / "summary.json").read_text())
+    assert len(docs) == 1 and docs[0]["scenario"] == "switch" and docs[0]["gains"] == "paper"
+    assert set(docs[0]["followers"]) == {"R2", "R3"} and docs[0]["t_end"] == pytest.approx(5.0)
+    assert "R2" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("true") is None, reason="needs a POSIX system")
+def test_run_over_zenoh_in_real_time(tmp_path):
+    pytest.importorskip("zenoh", reason="the Zenoh bus needs the 'team' extra")
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tmp_path / "z.toml"
+    cfg.write_text((EXAMPLES / "lab-emulated-zenoh.toml").read_text().replace("7447", str(port)))
+    assert main(["run", str(cfg), "--duration", "2", "--out", str(tmp_path / "out")]) == 0
+    docs = json.loads((tmp_path / "out" / "summary.json").read_text())
+    doc = docs[0]
+    assert set(doc["followers"]) == {"R2", "R3"}, "the followers tracked with the leader's postures over Zenoh"
+    assert doc["lost"] == []
+
+
+def test_demo_command_line(tmp_path, capsys):
+    assert main(["demo", "--only", "C", "--duration", "4", "--out", str(tmp_path), "--quiet", "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "backwards" in out and "wall time" in out
+    assert json.loads((tmp_path / "summary.json").read_text())[0]["experiment"] == "C"
+    assert main(["demo", "--only", "XYZ"]) == 2
