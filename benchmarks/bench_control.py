@@ -35,6 +35,8 @@ from rhlf.sim import simulate
 SCENARIOS = ("switch", "backwards", "stop")
 GOAL_SCENARIOS = ("switch", "backwards")
 DT = 0.1
+#: Timing repeats per state; the minimum is kept (the machine may be shared, as timeit advises).
+REPEATS = 7
 
 
 def factory(make_policy):
@@ -96,10 +98,10 @@ def timing_section(report):
     t_grid, t_sp, t_fast, ratios = [], [], [], []
     for ctx in ctxs:
         d_g = grid.select(ctx)
-        t_grid.append(min(grid.select(ctx).decision_time_s for _ in range(3)))   # best of three, as timeit does
+        t_grid.append(min(grid.select(ctx).decision_time_s for _ in range(REPEATS)))   # best of n, as timeit does
         d_s = sp.select(ctx)
         t_sp.append(d_s.decision_time_s)
-        t_fast.append(min(fast.select(ctx).decision_time_s for _ in range(3)))
+        t_fast.append(min(fast.select(ctx).decision_time_s for _ in range(REPEATS)))
         ratios.append(d_g.predicted_cost / d_s.predicted_cost)
     nm = run("switch", "nmpc", duration=30.0)
     t_nm = nm.decision_times()
@@ -145,7 +147,8 @@ def metrics_section(report):
             for name, fm in m.items():
                 ph = " ".join(f"{p.name}:{_f(p.t_e)}/{_f(p.t_ey)}" for p in fm.phases)
                 cells.append(f"{name} {ph} ie2={fm.ie2:.2f}")
-            print(f"  {sc:<9} {mode:<14} {' | '.join(cells)}  limits ok={within_limits(seen)}")
+            print(f"  {sc:<9} {mode:<14} {' | '.join(cells)}  limits ok={within_limits(seen)}"
+                  f"  decision {report['runs'][f'{sc}/{mode}']['decision_ms_median']:.2f} ms")
 
 
 def _f(x):
@@ -224,7 +227,7 @@ def robustness_section(report, cases_per_scenario=6):
         base = load_scenario(sc)
         b = report["grid"][sc]["best"]
         best_const = Gains(b[1], b[3], b[2])
-        rows = {"fast": [], "best constant": [], "nmpc": []}
+        rows = {"fast": [], "fast+team": [], "best constant": [], "nmpc": []}
         for _ in range(cases_per_scenario):
             robots = dict(base.robots)
             for f in base.followers:
@@ -232,6 +235,8 @@ def robustness_section(report, cases_per_scenario=6):
                 robots[f] = Pose(p.x + rng.uniform(-0.4, 0.4), p.y + rng.uniform(-0.4, 0.4), p.theta + rng.uniform(-0.6, 0.6))
             s = dataclasses.replace(base, robots=robots, phases=(dataclasses.replace(base.phases[0], t1=40.0),))
             rows["fast"].append(worst_t_e(simulate(s, "fast", duration=40.0).metrics()))
+            rows["fast+team"].append(worst_t_e(simulate(s, "fast", duration=40.0,
+                                                         controllers=VARIANTS["fast+team"]).metrics()))
             rows["best constant"].append(worst_t_e(simulate(
                 s, "constant", duration=40.0, controllers=factory(lambda lim: ConstantGains(best_const))).metrics()))
             rows["nmpc"].append(worst_t_e(simulate(s, "nmpc", duration=40.0, controllers=nmpc_factory).metrics()))
