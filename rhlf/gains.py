@@ -17,9 +17,9 @@ Every policy answers :meth:`GainPolicy.select` for one follower at one sample an
     horizon, with the desired motion extrapolated from its measured rate of change (leader-motion
     prediction), under a cost that weighs e_y and the terminal error most. Stability: between changes of
     k_y, V = ½(e_x² + e_y²) + e_θ²/(2k_y) has V̇ = −k_x e_x² − (k_θ/k_y) e_θ² ≤ 0 whatever k_x, k_θ do;
-    k_y may change only to a value whose V at the current error is not above V at the last change (see
-    :meth:`FastGains.admissible`), except when the follower's relation changes (a new problem starts). So
-    the values of V at switching instants never increase and V stays bounded by its value at the start.
+    k_y may change only where that does not raise V at the instant, or (to a lower k_y) by no more than V
+    has fallen since the last change (see :meth:`FastGains.admissible`), except when the follower's relation
+    changes (a new problem starts). So V stays bounded by its value at the start of the relation.
 """
 from __future__ import annotations
 
