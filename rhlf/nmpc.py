@@ -17,7 +17,7 @@ from typing import Mapping
 import numpy as np
 from scipy import optimize
 
-from .control import Gains, Limits, P3DX_LIMITS, Saturated, saturate, tracking_error
+from .control import Gains, Limits, P3DX_LIMITS, saturate, tracking_error
 from .desired import RobotState, desired_state
 from .follower import MAX_DESIRED_RATE, Command, StepInfo
 from .formation import Schedule
