@@ -178,3 +178,51 @@ def test_params_dir_overrides_by_robot_name(tmp_path):
             assert robot.identity.name == "bob"
             assert robot.profile.max_velocity == 400
             assert robot.limits.v_top == pytest.approx(0.4)
+
+
+def _raw_open_then_switch(url: str) -> None:
+    """A client that OPENs, switches the robot to 38400 with HOSTBAUD and dies without CLOSE."""
+    _raw_open(url)
+    port = serial.serial_for_url(url, timeout=0.05)
+    try:
+        port.write(encode_command(Command.HOSTBAUD, 2))
+        port.flush()
+    finally:
+        port.close()
+
+
+@pytest.mark.parametrize("kind", ["pty", "inproc"])
+def test_baud_sensitive_link_switch_and_restore(kind):
+    settings = FirmwareSettings(reset_baud=2)
+    with emulated(kind, settings=settings, baud_sensitive=True) as (emu, er, _):
+        with Robot.connect(er.url, handle_signals=False) as robot:
+            assert robot.baud == 38400 and er.firmware.baud == 38400
+            for _ in range(5):
+                robot.wait_for_sip(2.0)  # SIPs only arrive if both sides really run at 38400
+            assert robot.stats.bad_checksum == 0
+        assert wait_until(lambda: er.firmware.baud == 9600, 5)
+        with Robot.connect(er.url, handle_signals=False, switch_baud=False) as robot:  # and again, at 9600
+            assert robot.baud == 9600
+            robot.wait_for_sip(2.0)
+
+
+def test_robot_left_open_at_another_rate_is_recovered():
+    with emulated("pty", baud_sensitive=True) as (emu, er, _):
+        _raw_open_then_switch(er.url)
+        assert wait_until(lambda: er.firmware.baud == 38400, 5)
+        # plain connect at 9600: two unanswered SYNCs, CLOSE at every rate, then the handshake works
+        with Robot.connect(er.url, baud=9600, handshake=FAST, handle_signals=False) as robot:
+            assert robot.baud == 9600
+            robot.wait_for_sip(2.0)
+            assert er.firmware.stats.closes >= 1
+
+
+def test_autobaud_on_a_baud_sensitive_link():
+    with emulated("pty", baud_sensitive=True) as (emu, er, _):
+        _raw_open_then_switch(er.url)
+        assert wait_until(lambda: er.firmware.baud == 38400, 5)
+        opts = dataclasses.replace(FAST, baud_probe_timeout=0.15)
+        with Robot.connect(er.url, baud=9600, autobaud=True, handshake=opts, handle_signals=False) as robot:
+            # found streaming at 38400, CLOSEd (the robot went back to 9600), found again at 9600
+            assert robot.baud == 9600
+            robot.wait_for_sip(2.0)

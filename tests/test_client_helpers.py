@@ -65,7 +65,8 @@ class ClockDriver:
 @contextmanager
 def emulated(kind: str = "pty", profile: str = "p3dx-sh", *, virtual: bool = False, speed: float = 8.0,
              faults: str | None = None, settings: FirmwareSettings | None = None, seed: int = 1,
-             link_dir: str | None = None, name: str | None = None, pose=(0.0, 0.0, 0.0)) -> Iterator[tuple]:
+             link_dir: str | None = None, name: str | None = None, pose=(0.0, 0.0, 0.0),
+             baud_sensitive: bool = False) -> Iterator[tuple]:
     """An emulator with one robot on ``kind`` ('pty', 'tcp' or 'inproc'); yields (emulator, robot, clock).
 
     With ``virtual`` the world runs on a VirtualClock driven ``speed`` times faster than real time
@@ -74,7 +75,7 @@ def emulated(kind: str = "pty", profile: str = "p3dx-sh", *, virtual: bool = Fal
     clock = VirtualClock() if virtual else None
     spec = RobotSpec(profile, name=name, pose=pose, settings=settings, faults=faults)
     emu = Emulator([spec], endpoint=kind, clock=clock, tcp_port=0, seed=seed, link_dir=link_dir,
-                   inproc_prefix=f"t{os.getpid()}-{time.monotonic_ns()}-")
+                   inproc_prefix=f"t{os.getpid()}-{time.monotonic_ns()}-", baud_sensitive=baud_sensitive)
     driver = ClockDriver(emu, speed).start() if virtual else None
     try:
         yield emu, emu.robots[0], clock

@@ -314,16 +314,28 @@ def autodetect_baud(ch: PacketChannel, opts: HandshakeOptions, rates: tuple[int,
     if not link.supports_baud:
         return link.baud
     order = [link.baud] + [r for r in rates if r != link.baud]
-    for rate in order:
-        link.set_baud(rate)
-        link.discard_input()
-        ch.clear()
-        if ch.drain(opts.baud_probe_timeout):
-            log.info("%s: robot found at %d baud (streaming)", link.url, rate)
-            return rate
-        ch.command(Command.SYNC0)
-        if ch.poll(opts.baud_probe_timeout) is not None:
-            log.info("%s: robot found at %d baud (answered SYNC0)", link.url, rate)
-            return rate
+    closed_one = False
+    for _ in range(2):
+        for rate in order:
+            link.set_baud(rate)
+            link.discard_input()
+            ch.clear()
+            packets = ch.drain(opts.baud_probe_timeout)
+            if packets:
+                if any(p.type in SIP_TYPES for p in packets) and not closed_one:
+                    # an open robot at this rate: CLOSE returns it to its default rate, which may be
+                    # another one, so look again from the start
+                    log.info("%s: open robot streaming at %d baud; closing it and searching again", link.url, rate)
+                    _close_still_open(ch, opts)
+                    closed_one = True
+                    break
+                log.info("%s: robot found at %d baud (streaming)", link.url, rate)
+                return rate
+            ch.command(Command.SYNC0)
+            if ch.poll(opts.baud_probe_timeout) is not None:
+                log.info("%s: robot found at %d baud (answered SYNC0)", link.url, rate)
+                return rate
+        else:
+            break
     link.set_baud(order[0])
     raise HandshakeError(f"{link.url}: no robot answered at any of {', '.join(map(str, order))} baud")

@@ -866,6 +866,8 @@ class Robot:
                 link.write(encode_command(Command.CLOSE, 1))
                 link.drain_output()
                 if self._baud_switched and link.supports_baud:
+                    if not getattr(self.clock, "is_virtual", False):
+                        time.sleep(0.05)  # let CLOSE go out at the switched rate before the port changes
                     link.set_baud(self._base_baud)
             except (LinkError, ValueError) as exc:
                 log.warning("%s: could not send the closing commands: %s", self.name, exc)
