@@ -33,7 +33,7 @@ import numpy as np
 from scipy import optimize
 
 from .control import Gains, Limits, P3DX_LIMITS, lyapunov
-from .predict import SampledCost, paper_costs, sampled_costs
+from .predict import SampledCost, noise_covariance, paper_costs, sampled_costs
 
 #: The paper's constant gains (Figs. 9–10).
 PAPER_CONSTANT = Gains(0.1, 0.3)
@@ -184,6 +184,8 @@ class FastGains:
     predict_leader: bool = True
     team_prediction: bool = False
     lyapunov_rule: bool = True
+    error_noise: tuple[float, float] = (0.0, 0.0)
+    noise_weights: tuple[float, float, float] = (30.0, 30.0, 30.0)
     name: str = "fast"
     _grid: np.ndarray = field(init=False, repr=False)
     _ky: float | None = field(default=None, init=False, repr=False)
@@ -193,6 +195,7 @@ class FastGains:
         third = self.ktheta_values if self.zeta_values is None else self.zeta_values
         self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, third)), float).T
         self._candidate_ky = self._grid[1]
+        self._noise_cache: dict[tuple[float, float], np.ndarray] = {}
 
     def candidates(self, v_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (k_x, k_y, k_θ) arrays at desired speed v_d (m/s).
@@ -240,7 +243,9 @@ class FastGains:
             return np.ones(ky.shape, bool)
         sq = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2)
         bound = max(sq + 0.5 * ctx.e[2] ** 2 / self._ky, self._v_ref)
-        return (ky == self._ky) | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound)
+        se, st = self.error_noise
+        ball = se * se + 0.5 * st * st / ky          # V of a noise-sized error: inside it only boundedness counts
+        return (ky == self._ky) | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound + ball)
 
     def costs(self, ctx: GainContext) -> np.ndarray:
         """Predicted cost of every candidate (inf where not admissible)."""
@@ -252,7 +257,28 @@ class FastGains:
         kx, ky, kt = self.candidates(ctx.v_d)
         j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=self.pred_dt(ctx.dt), limits=self.limits, v_prev=ctx.v_prev,
                           w_prev=ctx.w_prev, weights=self.weights, increments=inc)
+        if self.error_noise != (0.0, 0.0):
+            j = j + self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt)
         return np.where(self.admissible(ctx), j, np.inf)
+
+    def noise_cost(self, kx: np.ndarray, ky: np.ndarray, kt: np.ndarray, v_d: float, dt: float) -> np.ndarray:
+        """Expected extra cost of each candidate from noise in the measured error (``error_noise``: σ m, σ rad).
+
+        The stationary variances of the linearised sampled loop driven by that noise
+        (:func:`rhlf.predict.noise_covariance`), weighted by ``noise_weights``. High gains amplify the noise
+        into e_θ, a low k_y lets e_y wander: near the formation this term decides, far from it the predicted
+        convergence does. Off by default (σ = 0); the benchmark measures the trade-off (faster convergence
+        against a larger steady error under estimate noise). Cached per v_d (mm/s).
+        """
+        key = (round(v_d, 3), dt)
+        cov = self._noise_cache.get(key) if self.zeta_values is None else None
+        if cov is None:
+            cov = noise_covariance(kx, ky, kt, v_d, dt, *self.error_noise)
+            if self.zeta_values is None:
+                if len(self._noise_cache) > 256:
+                    self._noise_cache.clear()
+                self._noise_cache[key] = cov
+        return cov @ np.asarray(self.noise_weights)
 
     def select(self, ctx: GainContext) -> GainDecision:
         t0 = time.perf_counter()

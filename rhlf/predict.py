@@ -146,3 +146,47 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
         return cost + cost_to_go(ex, ey, eth, k_x, k_y, k_theta, float(vd_seq[-1]), weights.q, weights.vd_floor)
     px_, py_, pt_ = weights.p
     return cost + px_ * ex * ex + py_ * ey * ey + pt_ * eth * eth
+
+
+def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d: float, dt: float,
+                     sigma_e: float, sigma_theta: float) -> np.ndarray:
+    """Stationary variances (…, 3) of (e_x, e_y, e_θ) caused by noise in the measured error, per candidate.
+
+    The controller sees e + n with n white, std ``sigma_e`` (m) on e_x and e_y and ``sigma_theta`` (rad) on e_θ
+    (pose-estimate noise of the robot and its leaders). Linearised on a straight line and sampled at dt with the
+    command held: e_x ← (1 − k_x dt) e_x − k_x dt n_x, and for z = (e_y, e_θ), z ← A z + B n with
+    A = I + F dt + (F dt)²/2, F = [[0, v_d], [−k_y v_d, −k_θ]], B = −[[0, 0], [k_y v_d, k_θ]]·dt (applied through
+    the first-order hold). The variances solve P = A P Aᵀ + B Σ Bᵀ (batched 4×4 linear solves). Unstable or
+    marginal candidates get +inf.
+    """
+    kx, ky, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_y, float), np.asarray(k_theta, float))
+    shape = kx.shape
+    a = 1.0 - kx * dt
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pxx = np.where(np.abs(a) < 1.0, (kx * dt * sigma_e) ** 2 / (1.0 - a * a), np.inf)
+    f = np.zeros(shape + (2, 2))
+    f[..., 0, 1] = v_d
+    f[..., 1, 0] = -ky * v_d
+    f[..., 1, 1] = -kt
+    fd = f * dt
+    amat = np.eye(2) + fd + fd @ fd / 2.0
+    b = np.zeros(shape + (2, 2))
+    b[..., 1, 0] = -ky * v_d * dt
+    b[..., 1, 1] = -kt * dt
+    sig = np.diag([sigma_e ** 2, sigma_theta ** 2])
+    w = b @ sig @ np.swapaxes(b, -1, -2)
+    # vec(P) = (I - A⊗A)^-1 vec(W), batched
+    kron = np.einsum("...ij,...kl->...ikjl", amat, amat).reshape(shape + (4, 4))
+    lhs = np.eye(4) - kron
+    vecw = w.reshape(shape + (4,))
+    out = np.empty(shape + (3,))
+    out[..., 0] = pxx
+    try:
+        vecp = np.linalg.solve(lhs, vecw[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        vecp = np.full(shape + (4,), np.inf)
+    out[..., 1] = vecp[..., 0]
+    out[..., 2] = vecp[..., 3]
+    rho = np.max(np.abs(np.linalg.eigvals(amat)), axis=-1)
+    out[..., 1:][rho >= 1.0] = np.inf
+    return out

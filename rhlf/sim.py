@@ -12,8 +12,8 @@ from typing import Callable, Mapping, Protocol
 
 import numpy as np
 
-from .control import Limits, P3DX_LIMITS, arc_step, saturate
-from .desired import RobotState
+from .control import Limits, P3DX_LIMITS, arc_step, saturate, tracking_error
+from .desired import RobotState, desired_state
 from .follower import Command, FollowerController
 from .geometry import BearingFrame, Pose
 from .metrics import FollowerMetrics, follower_metrics, metrics_document
@@ -71,6 +71,21 @@ class SimResult:
     commands: dict[str, np.ndarray]   # name -> (N, 2) v, w applied after each sample
     logs: dict[str, FollowerLog]
 
+    def true_errors(self, name: str) -> np.ndarray:
+        """(N, 3) tracking errors of follower ``name`` from the true poses of it and its leaders.
+
+        Equal to the logged errors without ``pose_noise``; with it, the formation error the controllers
+        actually achieved, as opposed to the one they saw.
+        """
+        sched = self.scenario.schedule
+        out = np.empty((len(self.t), 3))
+        for k, t in enumerate(self.t):
+            states = {r: RobotState(Pose(*p[k]), *self.commands[r][k - 1]) if k else RobotState(Pose(*p[k]))
+                      for r, p in self.poses.items()}
+            ds = desired_state(sched.relation_at(name, float(t)), states, self.bearing)
+            out[k] = tracking_error(Pose(*self.poses[name][k]), ds.pose)
+        return out
+
     def metrics(self, with_k_y: bool | None = None) -> dict[str, FollowerMetrics]:
         """The notes' metrics per follower."""
         ky = self.gains == "fast" if with_k_y is None else with_k_y
@@ -95,7 +110,8 @@ ControllerFactory = Callable[[str, Scenario, Limits, BearingFrame], Stepper]
 
 def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | str | None = None,
              duration: float | None = None, limits: Limits = P3DX_LIMITS,
-             controllers: Mapping[str, Stepper] | ControllerFactory | None = None) -> SimResult:
+             controllers: Mapping[str, Stepper] | ControllerFactory | None = None,
+             pose_noise: tuple[float, float] | None = None, seed: int = 0) -> SimResult:
     """Run a scenario.
 
     :param gains: gain mode for every follower (``constant``, ``paper``, ``fast``); a label when
@@ -104,6 +120,9 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
     :param duration: run length (s); default the scenario's.
     :param limits: velocity/acceleration limits of every robot.
     :param controllers: custom steppers per follower, or a factory ``(name, scenario, limits, bearing) -> stepper``.
+    :param pose_noise: (σ position m, σ heading rad) of Gaussian noise on every pose the controllers see (as
+        from an estimator); the logged errors are then the controllers' view, the true poses are in ``poses``.
+    :param seed: seed of the noise generator.
     """
     frame = BearingFrame(bearing if bearing is not None else scenario.bearing)
     dt = scenario.dt
@@ -123,12 +142,19 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
     cmds = {r: np.zeros((n + 1, 2)) for r in poses}
     times = np.arange(n + 1) * dt
     gl = scenario.group_leader
+    rng = np.random.default_rng(seed)
     for k in range(n + 1):
         t = k * dt
-        states = {r: RobotState(poses[r], *vel[r]) for r in poses}
+        if pose_noise is None:
+            seen = poses
+        else:
+            sp, sh = pose_noise
+            seen = {r: Pose(p.x + sp * rng.standard_normal(), p.y + sp * rng.standard_normal(),
+                            p.theta + sh * rng.standard_normal()) for r, p in poses.items()}
+        states = {r: RobotState(seen[r], *vel[r]) for r in poses}
         new_vel = {}
         for f in followers:
-            cmd = ctl[f].step(t, poses[f], states)
+            cmd = ctl[f].step(t, seen[f], states)
             logs[f].add(cmd)
             new_vel[f] = (cmd.v, cmd.w)
         v, w = scenario.leader.command(t)

@@ -126,3 +126,26 @@ def test_team_prediction_rolls_the_group_leader_and_closes_followers():
     assert np.linalg.norm(e_end) < 0.5 * np.linalg.norm(e_start)       # the predicted R2 closes in
     vd, wd, inc = desired_path(s.schedule, "R3", 0.0, pred, 30, 0.1, BearingFrame.LEADER)
     assert vd.shape == wd.shape == (30,) and inc.shape == (30, 3)
+
+
+def test_noise_covariance_matches_the_discrete_lyapunov_solution():
+    from scipy.linalg import solve_discrete_lyapunov
+    from rhlf.predict import noise_covariance
+    kx, ky, kt = np.array([0.4, 1.5]), np.array([64.0, 8.0]), np.array([2.0, 1.0])
+    cov = noise_covariance(kx, ky, kt, 0.15, 0.1, 0.02, 0.037)
+    for i in range(2):
+        f = np.array([[0, 0.15], [-ky[i] * 0.15, -kt[i]]]) * 0.1
+        a = np.eye(2) + f + f @ f / 2
+        b = np.array([[0, 0], [-ky[i] * 0.15 * 0.1, -kt[i] * 0.1]])
+        p = solve_discrete_lyapunov(a, b @ np.diag([0.02 ** 2, 0.037 ** 2]) @ b.T)
+        assert cov[i, 1:] == pytest.approx(np.diag(p), rel=1e-9)
+        assert cov[i, 0] == pytest.approx((kx[i] * 0.1 * 0.02) ** 2 / (1 - (1 - kx[i] * 0.1) ** 2))
+
+
+def test_noise_aware_fast_mode_lowers_gains_near_the_formation():
+    quiet = GainContext(np.array([0.005, -0.004, 0.01]), 0.15, 0.0, 0.15, 0.0)
+    far = GainContext(np.array([0.3, 0.4, -0.5]), 0.15, 0.0, 0.15, 0.0)
+    plain, aware = FastGains(), FastGains(error_noise=(0.02, 0.037))
+    g_plain, g_aware = plain.select(quiet).gains, aware.select(quiet).gains
+    assert g_aware.k_y * 0.15 + g_aware.k_theta < g_plain.k_y * 0.15 + g_plain.k_theta
+    assert FastGains(error_noise=(0.02, 0.037)).select(far).gains.k_y >= 4.0    # far away it still pushes

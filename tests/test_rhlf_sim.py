@@ -119,3 +119,19 @@ def test_leader_frame_bearing_leaves_a_bounded_residual_in_turns_world_frame_non
         tail[frame] = float(np.abs(a["e"][a["t"] > 40.0]).max())
     assert tail["world"] < 0.01
     assert 0.005 < tail["leader"] < 0.2
+
+
+def test_control_math_never_imports_aria_link_nor_does_io():
+    import ast
+    import pathlib
+    import rhlf
+    root = pathlib.Path(rhlf.__file__).parent
+    for path in sorted(root.glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                assert not any(a.name.startswith("aria_link") for a in node.names), path.name
+            elif isinstance(node, ast.ImportFrom):
+                assert not (node.module or "").startswith("aria_link"), path.name
+            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("open", "print"):
+                assert path.name == "scenario.py", f"{path.name} does I/O"
