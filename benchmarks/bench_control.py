@@ -10,7 +10,8 @@ Prints, in one run:
    command and command change seen (limits check);
 3. a grid study of constant gains of the `fast` law (k_x, k_y, k_θ) on switch and backwards;
 4. every goal of issue 5 with the measured figure and whether it is met;
-5. a robustness check on randomly perturbed initial poses (seeded).
+5. a robustness check on randomly perturbed initial poses (seeded);
+6. the steady formation error when the controllers see noisy pose estimates (seeded).
 Nothing here is asserted by the tests.
 """
 from __future__ import annotations
@@ -247,6 +248,41 @@ def robustness_section(report, cases_per_scenario=6):
     report["robustness"] = out
 
 
+NOISE = (0.01, 0.026)        # σ of each pose estimate: 1 cm, 1.5° (the estimator benchmark's delayed-fix figures)
+NOISE_AWARE = (0.02, 0.037)  # the resulting σ of the measured error (own + leader, leader heading times 1 m)
+
+
+def noise_section(report):
+    """Steady formation error with noisy pose estimates, starting in formation; and the price in convergence."""
+    print(f"\n== 6. pose-estimate noise σ = {NOISE[0] * 100:.0f} cm, {np.degrees(NOISE[1]):.1f} deg (seed 3), "
+          "starting in formation: true RMS ‖e‖ over 5-55 s, mean |Δω| per sample ==")
+    modes = {"constant": None, "paper": None, "fast": None,
+             "fast noise-aware": factory(lambda lim: FastGains(limits=lim, error_noise=NOISE_AWARE))}
+    out = {}
+    for sc in GOAL_SCENARIOS:
+        base = load_scenario(sc)
+        shape = base.schedule.entries[0].formation.nominal_shape(base.robots[base.group_leader])
+        s = dataclasses.replace(base, robots={r: shape[r] for r in base.robots}, duration=55.0)
+        for mode, ctl in modes.items():
+            res = simulate(s, mode if ctl is None else "fast", controllers=ctl, pose_noise=NOISE, seed=3)
+            row = {}
+            for f in res.logs:
+                e = res.true_errors(f)
+                rms = float(np.sqrt(np.mean(np.sum(e[res.t > 5.0] ** 2, axis=1))))
+                row[f] = {"rms": rms, "dw": float(np.abs(np.diff(res.commands[f][:-1, 1])).mean())}
+            settle = None
+            if ctl is not None:
+                clean = simulate(base, "fast", duration=base.phases[0].t1, controllers=ctl).metrics()
+                settle = worst_t_e(clean)
+                row["noise_free_t_e"] = settle
+            out[f"{sc}/{mode}"] = row
+            cells = " | ".join(f"{f} RMS ‖e‖ {v['rms']:.3f}, |Δω| {v['dw']:.3f} rad/s" for f, v in row.items()
+                               if isinstance(v, dict))
+            extra = f"   (noise-free t_e {_f(settle)} s)" if ctl is not None else ""
+            print(f"  {sc:<9} {mode:<17} {cells}{extra}")
+    report["noise"] = out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="also write the figures to this JSON file")
@@ -260,6 +296,7 @@ def main(argv=None):
     goals_section(report)
     if not args.no_robustness:
         robustness_section(report)
+    noise_section(report)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
