@@ -1,14 +1,15 @@
 """One robot's agent: the aria_link client on its port, the pose estimator, the bus, and the control loop.
 
-As in the paper's Section 3.1, each robot's computer runs two threads of its own: communication (the
-client's reader thread, which hands every SIP over, and the bus's delivery thread, which feeds camera fixes,
-the team's postures, formation changes and commands) and control (:meth:`RobotAgent._control_main`, woken by
-every SIP). Per SIP the control thread
+As in the paper's Section 3.1, each robot's computer runs a thread for communication with the server (the
+bus's delivery thread, which feeds camera fixes, the team's postures, formation changes and commands) and
+one for control. Control is driven by SIP arrival: by default each cycle runs in the client's reader thread
+the moment the SIP is parsed (``AgentSettings.control_in_reader``), and the agent's own control thread runs
+the cycles of SIPs lost on the link on the estimator's prediction. Per SIP the cycle
 
 1. feeds the odometry (the SIP's continuous pose, m and rad) to the :class:`~rhlf.estimation.PoseEstimator`,
-2. publishes the robot's posture estimate with the SIP's measured (v, ω) on the bus,
-3. asks its core (:class:`~rhlf.runtime.cores.FollowerCore` or :class:`~rhlf.runtime.cores.LeaderCore`)
+2. asks its core (:class:`~rhlf.runtime.cores.FollowerCore` or :class:`~rhlf.runtime.cores.LeaderCore`)
    for the command, and sends it with ``set_velocity`` (zero while holding),
+3. publishes the robot's posture estimate with the SIP's measured (v, ω) on the bus,
 4. writes a row to the run log and counts the cycle (the lock-step driver of the demo waits on it).
 
 Safety: every exit path (:meth:`close`, an exception in the control thread) stops the robot through the
@@ -55,6 +56,10 @@ class AgentSettings:
     """Wall time a follower waits for its leaders' postures of the same SIP time (0 in a lab: use the latest;
     > 0 in the lock-step demo, which makes the run independent of thread timing)."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    control_in_reader: bool = True
+    """Run each SIP's cycle in the client's reader thread, right where the SIP is parsed (no hand-over to
+    another thread, which costs up to a few ms under load); False: in the agent's control thread. Either way
+    the control thread runs the cycles of lost SIPs."""
     missed_sip_after_s: float | None = 0.15
     """Run a cycle on the estimator's prediction when no SIP came for this long (s, robot clock); None: never
     (the lock-step driver calls :meth:`RobotAgent.cycle_without_sip` instead)."""
@@ -102,6 +107,7 @@ class RobotAgent:
         self.latencies_s: list[float] = []
         self._seq = 0
         self._cond = threading.Condition()
+        self._cycle_lock = threading.Lock()
         self._pending = None
         self._pending_wall = 0.0
         self._stop = threading.Event()
@@ -196,9 +202,23 @@ class RobotAgent:
 
     # ------------------------------------------------------------------ client input
     def _on_sip(self, state) -> None:
+        t_wall = time.perf_counter()
+        if self.settings.control_in_reader:
+            if self._closed or self._stop.is_set():
+                return
+            try:
+                with self._cycle_lock:
+                    self._cycle(state, t_wall)
+            except Exception as exc:  # noqa: BLE001 - any failure must stop the robot
+                self.error = exc
+                log.exception("%s: control cycle failed; stopping the robot", self.name)
+                self._stop.set()
+                with self._cond:
+                    self._cond.notify_all()
+            return
         with self._cond:
             self._pending = state
-            self._pending_wall = time.perf_counter()
+            self._pending_wall = t_wall
             self._cond.notify_all()
 
     def _on_link(self, link_state, reason: str) -> None:
@@ -233,9 +253,11 @@ class RobotAgent:
                     if missed_after is not None and not self._stop.is_set() and self._last_sip is not None \
                             and self.robot.link_state is LinkState.CONNECTED \
                             and clock.now() - self._last_sip.t >= missed_after - 1e-9:
-                        self._cycle(self._predicted(clock.now()), time.perf_counter())
+                        with self._cycle_lock:
+                            self._cycle(self._predicted(clock.now()), time.perf_counter())
                     continue
-                self._cycle(sip, t_wall)
+                with self._cycle_lock:
+                    self._cycle(sip, t_wall)
         except BaseException as exc:  # noqa: BLE001 - any failure must stop the robot
             self.error = exc
             log.exception("%s: control loop failed; stopping the robot", self.name)
@@ -275,20 +297,18 @@ class RobotAgent:
         est = self.estimator.estimate(t)
         own = Pose(est.x_m, est.y_m, est.theta_rad) if est is not None else None
         if isinstance(self.core, FollowerCore):
-            if own is not None:
-                self._publish_posture(t, est, sip)
             if self.settings.lockstep_wait_s > 0 and self.core.t0 is not None:
                 leaders = self.core.leaders_at(t - self.core.t0)
                 self.team.wait_fresh(leaders, t, self.settings.lockstep_wait_s, on_time_s=1.5 * self.settings.dt)
             d = self.core.decide(t, own, sip.v, sip.w, self.team)
         else:
             d = self.core.decide(t, sip.v, sip.w)
-            if own is not None:
-                self._publish_posture(t, est, sip, d.state)
         if self.robot.link_state is LinkState.CONNECTED:
             self._send(d.v, d.w)
         latency = time.perf_counter() - t_wall
         self.latencies_s.append(latency)
+        if own is not None:        # after the command: the team's news must not delay this robot's command
+            self._publish_posture(t, est, sip, d.state)
         self._set_state(d.state, d.reason)
         self._log(t, own, sip, d, latency)
         with self._cond:
@@ -308,18 +328,15 @@ class RobotAgent:
         # carry only the rounding part, not what the limits clamped away
         self._residual = (_bounded(v + rv - v_sent, 0.001), _bounded(w + rw - w_sent, math.radians(1.0)))
 
-    def _publish_posture(self, t: float, est, sip, state: str | None = None) -> None:
+    def _publish_posture(self, t: float, est, sip, state: str) -> None:
         self._seq += 1
         std = est.std
         body = posture_body(self.name, t, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w,
-                            state or self._posture_state(), std)
+                            "waiting" if state == "starting" else state, std)
         try:
             self.bus.publish(Message("posture", self.name, self._seq, t, body))
         except MessageError as exc:
             log.warning("%s: posture not published: %s", self.name, exc)
-
-    def _posture_state(self) -> str:
-        return self.state if self.state != "starting" else "waiting"
 
     def _set_state(self, state: str, reason: str) -> None:
         if state == self.state and reason == self.reason:
