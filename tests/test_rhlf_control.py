@@ -104,3 +104,14 @@ def test_tighter_limits_are_respected_in_simulation():
         c = res.commands[name]
         assert np.all(np.abs(c[:, 0]) <= 0.3 + 1e-12) and np.all(np.abs(c[:, 1]) <= 0.5 + 1e-12)
         assert np.all(np.abs(np.diff(c[:, 0])) <= 0.01 + 1e-12)
+
+
+def test_nmpc_yardstick_converges_inside_the_limits():
+    from rhlf.nmpc import NmpcController
+    s = _pair_scenario(0.15, 0.0, 15.0)
+    res = simulate(s, "nmpc", controllers=lambda n, scn, lim, fr: NmpcController(n, scn.schedule, lim, fr, scn.dt))
+    e = np.asarray(res.logs["F"].e)
+    assert np.linalg.norm(e[-1]) < 0.05 < np.linalg.norm(e[0])
+    c = res.commands["F"]
+    assert np.all(np.abs(c[:, 0]) <= P3DX_LIMITS.v_max + 1e-12)
+    assert np.all(np.abs(np.diff(c[:-1, 1])) <= P3DX_LIMITS.alpha_max * 0.1 + 1e-12)
