@@ -117,24 +117,8 @@ class FollowerController:
             vd_rate = min(max((ds.v_d - self._last[1].v_d) / span, -lim), lim)
             wd_rate = min(max((ds.w_d - self._last[1].w_d) / span, -lim), lim)
         e = tracking_error(pose, ds.pose)
-        path = None
         t_pred = time.perf_counter()
-        if getattr(self.policy, "team_prediction", False):
-            n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
-            rates = {}
-            if self._states is not None and t > self._states[0] and getattr(self.policy, "predict_leader", False):
-                span = t - self._states[0]
-                for r, st in leaders.items():
-                    old = self._states[1].get(r)
-                    if old is not None:
-                        rates[r] = (min(max((st.v - old.v) / span, -self.limits.a_max), self.limits.a_max),
-                                    min(max((st.w - old.w) / span, -self.limits.alpha_max), self.limits.alpha_max))
-            self._states = (t, dict(leaders))
-            predicted = predict_team(self.schedule, t, leaders, active.new.leaders, n, pdt, self.bearing,
-                                     self.limits, rates=rates)
-            if all(r in predicted for r in active.new.leaders) and (active.old is None or
-                                                                    all(r in predicted for r in active.old.leaders)):
-                path = desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing)
+        path = self._team_path(t, leaders, active) if getattr(self.policy, "team_prediction", False) else None
         t_pred = time.perf_counter() - t_pred if path is not None else 0.0
         ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed, path)
         decision = self.policy.select(ctx)
@@ -145,3 +129,22 @@ class FollowerController:
         info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
                         decision.predicted_cost, decision.decision_time_s + t_pred, changed)
         return Command(v, w, info)
+
+    def _team_path(self, t: float, leaders: Mapping[str, RobotState], active) -> tuple | None:
+        """Desired path over the policy's horizon from a roll-out of the team (see :mod:`rhlf.team`)."""
+        n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
+        rates = {}
+        if self._states is not None and t > self._states[0] and getattr(self.policy, "predict_leader", False):
+            span = t - self._states[0]
+            a, al = self.limits.a_max, self.limits.alpha_max
+            for r, st in leaders.items():
+                old = self._states[1].get(r)
+                if old is not None:
+                    rates[r] = (min(max((st.v - old.v) / span, -a), a), min(max((st.w - old.w) / span, -al), al))
+        self._states = (t, dict(leaders))
+        predicted = predict_team(self.schedule, t, leaders, active.new.leaders, n, pdt, self.bearing, self.limits,
+                                 rates=rates)
+        needed = active.new.leaders + (active.old.leaders if active.old is not None else ())
+        if not all(r in predicted for r in needed):
+            return None
+        return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing)

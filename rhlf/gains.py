@@ -236,7 +236,8 @@ class FastGains:
         only if V_{k_y'}(e) ≤ max(V_{k_y}(e), V_ref): the switch never raises V at the switching instant, and
         a lower k_y (which raises e_θ²/(2k_y)) may only spend what V has fallen since the last switch. Between
         switches V̇ = −k_x e_x² − (k_θ/k_y) e_θ² ≤ 0 (unsaturated, feasible desired motion), so V along the
-        switched closed loop never exceeds its value at the start of the relation.
+        switched closed loop never exceeds its value at the start of the relation. With ``error_noise`` set the
+        bound grows by the V of a noise-sized error: inside that ball only boundedness can be claimed anyway.
         """
         ky = self._candidate_ky
         if self._ky is None or ctx.relation_changed or not self.lyapunov_rule:
