@@ -22,7 +22,9 @@ clock the link was given, written exactly (``repr`` of the float) so that a repl
 """
 from __future__ import annotations
 
+import io
 import logging
+import select
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -200,8 +202,24 @@ class Link:
     """
 
     def __init__(self, port: serial.SerialBase, url: str, *, clock: Clock | None = None,
-                 capture: CaptureWriter | None = None) -> None:
+                 capture: CaptureWriter | None = None, read_timeout: float = DEFAULT_READ_TIMEOUT) -> None:
         self._port = port
+        self.read_timeout = read_timeout
+        # ports with a file descriptor (devices, ptys, sockets) are read non-blocking after a select():
+        # one wake-up and one read per chunk, whatever the transport
+        self._fd: int | None = None
+        try:
+            fd = port.fileno()
+        except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+            fd = None
+        if isinstance(fd, int) and fd >= 0:
+            try:
+                port.timeout = 0
+                self._fd = fd
+            except (serial.SerialException, OSError, ValueError):
+                self._fd = None
+        if self._fd is None:
+            port.timeout = read_timeout
         self.url = url
         self.clock: Clock = clock if clock is not None else RealClock()
         self.capture = capture
@@ -235,15 +253,19 @@ class Link:
         """
         port = self._port
         try:
-            data = port.read(1)
-            if data:
-                n = port.in_waiting
-                while n:
-                    data += port.read(n)
-                    if len(data) >= 4096:
-                        break
+            if self._fd is not None:
+                ready, _, _ = select.select([self._fd], [], [], self.read_timeout)
+                data = port.read(65536) if ready else b""
+            else:
+                data = port.read(1)
+                if data:
                     n = port.in_waiting
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                    while n:
+                        data += port.read(n)
+                        if len(data) >= 4096:
+                            break
+                        n = port.in_waiting
+        except (serial.SerialException, OSError, ValueError, TypeError, AttributeError) as exc:
             # TypeError/AttributeError: pyserial's posix port after a concurrent close
             raise LinkError(f"{self.url}: read failed: {exc}") from exc
         t = self.clock.now()
@@ -347,4 +369,4 @@ def open_link(url: str, baud: int = 9600, *, clock: Clock | None = None, capture
         if "Permission denied" in text or "Errno 13" in text:
             hint = " (is your user in the 'dialout' group? see hardware.md)"
         raise LinkError(f"cannot open {url}: {exc}{hint}") from exc
-    return Link(port, url, clock=clock, capture=capture)
+    return Link(port, url, clock=clock, capture=capture, read_timeout=read_timeout)
