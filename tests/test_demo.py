@@ -179,3 +179,28 @@ def test_interrupt_keeps_the_log_and_reports(tmp_path):
     assert r.document["interrupted"]
     tracks = read_run_csv(r.log_path)
     assert 2.9 <= tracks["R2"].t[-1] <= 3.1
+
+
+def test_fast_mode_matches_its_simulation(tmp_path):
+    """`--gains fast` runs B and C with the noise-aware `fast` design (σ matched to the emulated camera); the
+    in-process simulation of the same design (exact poses) is the reference. Backwards: ∫|e|² within 15 % and
+    |e| < 0.05 reached within 3 s of the simulation. Switch: its post-switch transient (R3 starts 2.5 m off,
+    saturated) depends on details such as the leaders' measured instead of applied velocities, so only: no
+    more than 15 % above the simulation's ∫|e|²."""
+    from rhlf.follower import FollowerController
+    from rhlf.gains import FastGains
+    from rhlf.runtime.emulated import FAST_ERROR_NOISE
+
+    results = run_demo(tmp_path, "fast", keys="BC", plots=False)
+    for r in results:
+        doc = r.document
+        scenario = load_scenario(doc["scenario"])
+        sim = simulate(scenario, "fast", controllers=lambda name, sc, limits, frame: FollowerController(
+            name, sc.schedule, FastGains(limits=limits, error_noise=FAST_ERROR_NOISE), limits, frame, sc.dt)).document()
+        for f in ("R2", "R3"):
+            got, want = doc["followers"][f], sim["followers"][f]
+            assert got["ie2"] <= 1.15 * want["ie2"], (doc["experiment"], f)
+            if doc["scenario"] == "backwards":
+                assert got["ie2"] == pytest.approx(want["ie2"], rel=0.15), f
+                assert got["phases"][0]["t_e"] is not None
+                assert got["phases"][0]["t_e"] <= want["phases"][0]["t_e"] + 3.0

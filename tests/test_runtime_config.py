@@ -102,6 +102,8 @@ def test_defaults_are_loopback_for_zenoh():
     ({"team__duration_s": -1}, "team.duration_s"),
     ({"team__colour": "red"}, "team.colour"),
     ({"camera__source": "kinect"}, "camera.source"),
+    ({"scenario__error_noise": [0.01]}, "scenario.error_noise"),
+    ({"scenario__error_noise": [0.01, -1]}, "scenario.error_noise"),
     ({"camera__frame_rate_hz": 0}, "camera.frame_rate_hz"),
     ({"camera__udp_port": 70000}, "camera.udp_port"),
     ({"camera__udp_host": "camera.lab"}, "camera.udp_host"),

@@ -417,11 +417,11 @@ def _bounded(x: float, limit: float) -> float:
 
 def make_core(name: str, schedule, gains: str, leader_program: LeaderProgram | None, limits: Limits = P3DX_LIMITS,
               bearing: BearingFrame | str = BearingFrame.LEADER, dt: float = 0.1,
-              end_s: float | None = None) -> FollowerCore | LeaderCore:
+              end_s: float | None = None, error_noise: tuple[float, float] | None = None) -> FollowerCore | LeaderCore:
     """The core for ``name``: a LeaderCore for the schedule's group leader, else a FollowerCore."""
     if name == schedule.group_leader:
         return LeaderCore(name, leader_program, limits, dt, end_s=end_s)
-    return FollowerCore(name, schedule, gains, limits, bearing, dt)
+    return FollowerCore(name, schedule, gains, limits, bearing, dt, error_noise)
 
 
 __all__ = ["AgentSettings", "RobotAgent", "make_core"]

@@ -22,6 +22,8 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
     file = "switch"              # built-in scenario name or a scenario TOML path (formations, schedule, leader)
     gains = "paper"              # constant | paper | fast
     bearing = "leader"           # optional: leader | world (default: the scenario's)
+    error_noise = [0.01, 0.015]  # fast only: noise of the measured error (m, rad) for the noise-aware design;
+                                 # [0, 0]: the plain fast design
 
     [leader]
     source = "program"           # program (the scenario's), file (CSV t,v,w), teleop (commands from the server)
@@ -94,6 +96,8 @@ CLOCKS = ("real", "virtual")
 _ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
 _PORT_PREFIXES = ("/dev/", "socket://", "rfc2217://", "emu://", "loop://", "spy://", "COM")
 _ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+#: Default noise of the measured tracking error for the noise-aware `fast` design (σ m, σ rad).
+DEFAULT_ERROR_NOISE = (0.01, 0.015)
 
 
 @dataclass(frozen=True)
@@ -147,6 +151,7 @@ class LabConfig:
     gains: str
     bearing: BearingFrame
     robots: Mapping[str, RobotConfig]
+    error_noise: tuple[float, float] | None
     leader_source: str
     leader_program: LeaderProgram
     camera: CameraConfig
@@ -436,7 +441,7 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         if not _ID.match(v):
             raise ConfigError(f"team.{k}", f"must be 1-64 characters [A-Za-z0-9_.-], got {v!r}")
     sc = _table(d, "scenario", "", required=True)
-    _unknown(sc, {"file", "gains", "bearing"}, "scenario.")
+    _unknown(sc, {"file", "gains", "bearing", "error_noise"}, "scenario.")
     ref = _str(sc, "file", "scenario.")
     path = Path(ref).expanduser()
     if path.suffix == ".toml" and not path.is_absolute():
@@ -451,6 +456,14 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         raise ConfigError("team.server_id", f"{server_id!r} is also a robot name")
     gains = _str(sc, "gains", "scenario.", "paper", GAIN_MODES)
     bearing = BearingFrame(_str(sc, "bearing", "scenario.", scenario.bearing.value, tuple(b.value for b in BearingFrame)))
+    error_noise: tuple[float, float] | None = DEFAULT_ERROR_NOISE
+    if "error_noise" in sc:
+        en = sc["error_noise"]
+        if (not isinstance(en, list) or len(en) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
+                           for x in en)):
+            raise ConfigError("scenario.error_noise", f"must be [sigma_m, sigma_rad] (two numbers >= 0), got {en!r}")
+        error_noise = None if en == [0, 0] else (float(en[0]), float(en[1]))
     stale = _num(team, "stale_after_s", "team.", 0.5, positive=True)
     lost = _num(team, "lost_after_s", "team.", 2.0, positive=True)
     if lost <= stale:
@@ -484,7 +497,8 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         raise ConfigError("team.log_dir", "must be a folder path")
     if log_dir is not None and not Path(log_dir).is_absolute():
         log_dir = str(base / log_dir)
-    return LabConfig(name=name, server_id=server_id, scenario=scenario, gains=gains, bearing=bearing, robots=robots,
+    return LabConfig(name=name, server_id=server_id, scenario=scenario, gains=gains, bearing=bearing,
+                     error_noise=error_noise, robots=robots,
                      leader_source=leader_source, leader_program=program, camera=camera, bus=bus,
                      stale_after_s=stale, lost_after_s=lost, clock=clock, duration_s=duration, log_dir=log_dir,
                      emulator_seed=_int(emu, "seed", "emulator.", 1), emulator_faults=dict(faults), source=source)

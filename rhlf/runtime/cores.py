@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from rhlf.control import Limits, P3DX_LIMITS, saturate
 from rhlf.follower import FollowerController
 from rhlf.formation import Schedule
+from rhlf.gains import FastGains
 from rhlf.geometry import BearingFrame, Pose
 from rhlf.leader import LeaderProgram
 
@@ -41,13 +42,21 @@ class FollowerCore:
     """One follower's cycle: hold or track (see the module docstring)."""
 
     def __init__(self, name: str, schedule: Schedule, gains: str, limits: Limits = P3DX_LIMITS,
-                 bearing: BearingFrame | str = BearingFrame.LEADER, dt: float = 0.1) -> None:
+                 bearing: BearingFrame | str = BearingFrame.LEADER, dt: float = 0.1,
+                 error_noise: tuple[float, float] | None = None) -> None:
+        """
+        :param gains: ``constant``, ``paper`` or ``fast``.
+        :param error_noise: for ``fast``: the noise (σ m, σ rad) of the measured tracking error, which the
+            noise-aware `fast` design (:class:`rhlf.gains.FastGains` ``error_noise``) weighs against speed;
+            None: the plain `fast` design.
+        """
         self.name = name
         self.gains = gains
         self.limits = limits
         self.bearing = BearingFrame(bearing)
         self.dt = dt
-        self.controller = FollowerController(name, schedule, gains, limits, self.bearing, dt)
+        self.error_noise = error_noise
+        self.controller = self._controller(schedule)
         self.t0: float | None = None
         self.stopped_reason: str | None = None
         self._holding = True
@@ -57,9 +66,15 @@ class FollowerCore:
     def schedule(self) -> Schedule:
         return self.controller.schedule
 
+    def _controller(self, schedule: Schedule) -> FollowerController:
+        policy = self.gains
+        if self.gains == "fast" and self.error_noise is not None:
+            policy = FastGains(limits=self.limits, error_noise=tuple(self.error_noise))
+        return FollowerController(self.name, schedule, policy, self.limits, self.bearing, self.dt)
+
     def set_schedule(self, schedule: Schedule) -> None:
         """Replace the formation schedule (a formation change from the group server)."""
-        self.controller = FollowerController(self.name, schedule, self.gains, self.limits, self.bearing, self.dt)
+        self.controller = self._controller(schedule)
         self._holding = True
 
     def leaders_at(self, t_sched: float) -> tuple[str, ...]:

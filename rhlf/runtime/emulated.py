@@ -43,6 +43,9 @@ from .server import Fix, GroupServer
 log = logging.getLogger(__name__)
 
 _instance = itertools.count(1)
+#: Noise (σ m, σ rad) of the tracking error measured from camera-corrected estimates of the emulated camera
+#: (σ_e ≈ √(2σ_p² + l²σ_h²), σ_θ ≈ √2·σ_h with σ_p ≈ 5 mm, σ_h ≈ 0.6°, l = 1 m).
+FAST_ERROR_NOISE = (0.01, 0.015)
 #: Virtual time (s) by which every emulated robot has connected; the run starts from there.
 SETTLE_S = 2.0
 
@@ -77,6 +80,9 @@ class TeamSettings:
     """Default: the scenario's program."""
     limits: Limits = P3DX_LIMITS
     lockstep_wait_s: float = 0.5
+    error_noise: tuple[float, float] | None = FAST_ERROR_NOISE
+    """`fast` mode only: noise of the measured tracking error (σ m, σ rad) for the noise-aware design; None:
+    the plain design. The default matches the emulated camera through the estimators."""
 
 
 @dataclass
@@ -180,7 +186,8 @@ class EmulatedTeam:
         program = s.leader_program if s.leader_program is not None else self.scenario.leader
         for name in self.scenario.robots:
             core = make_core(name, self.scenario.schedule, s.gains, program, s.limits,
-                             s.bearing or self.scenario.bearing, self.scenario.dt, end_s=self.scenario.duration)
+                             s.bearing or self.scenario.bearing, self.scenario.dt, end_s=self.scenario.duration,
+                             error_noise=s.error_noise)
             truth = (lambda n=name: self.emulator[n].true_pose)
             self.agents[name] = RobotAgent(name, self.robots[name], self._new_bus(name), core, settings,
                                            self.runlog, truth)

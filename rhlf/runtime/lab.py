@@ -118,7 +118,7 @@ def _team_settings(cfg: LabConfig) -> TeamSettings:
     c = cfg.camera
     return TeamSettings(gains=cfg.gains, bearing=cfg.bearing, profiles=profiles, faults=dict(cfg.emulator_faults),
                         seed=cfg.emulator_seed, stale_after_s=cfg.stale_after_s, lost_after_s=cfg.lost_after_s,
-                        leader_program=cfg.leader_program,
+                        leader_program=cfg.leader_program, error_noise=cfg.error_noise,
                         camera=CameraSettings(frame_rate_hz=c.frame_rate_hz, latency_s=c.latency_s,
                                               noise_std_m=c.noise_std_m, noise_std_rad=c.noise_std_rad, seed=c.seed))
 
@@ -257,7 +257,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                       handle_signals=False)
                 core = make_core(n, cfg.scenario.schedule, cfg.gains,
                                  None if cfg.leader_source == "teleop" else cfg.leader_program,
-                                 bearing=cfg.bearing, dt=cfg.scenario.dt, end_s=duration)
+                                 bearing=cfg.bearing, dt=cfg.scenario.dt, end_s=duration,
+                                 error_noise=cfg.error_noise)
                 buses.append(make_bus(n))
                 truth_n = (lambda port=rc.port[len("emu://"):]: emulator[port].true_pose) \
                     if emulator is not None and rc.emulated else None
