@@ -8,9 +8,9 @@ Roles (one process may play all of them):
     the demo's deterministic lock-step, faster than real time.
 ``server``
     The group server and the camera source (``udp``: fixes from the image workstation; ``none``: no camera,
-    the agents start from the scenario's initial poses). With ``leader.source = "teleop"`` it reads lines
-    ``V W`` (m/s, rad/s) from standard input and drives the group leader with them; ``stop`` or an empty line
-    stops it.
+    the agents start from the scenario's initial poses). It reads operator lines from standard input:
+    ``stop`` stops the group, ``resume`` resumes every robot, and with ``leader.source = "teleop"`` lines
+    ``V W`` (m/s, rad/s) drive the group leader (an empty line: zero).
 ``agent``
     One robot's agent (``--robot NAME``): its client on its port, its estimator, its control loop.
 
@@ -188,24 +188,43 @@ def _camera_source(cfg: LabConfig, server: GroupServer, truth=None, clock=None):
     return None, (lambda: None)
 
 
-def _teleop_reader(server: GroupServer, stream_in: TextIO, stop: threading.Event) -> threading.Thread:
-    """Read ``V W`` lines (m/s, rad/s) from ``stream_in`` and drive the group leader with them."""
+def _operator_console(server: GroupServer, stream_in: TextIO, stop: threading.Event, teleop: bool) -> threading.Thread:
+    """Read operator lines from ``stream_in``: ``stop`` (stop the group), ``resume`` (resume every robot), and with
+    a teleoperated leader ``V W`` (m/s, rad/s) to drive it (an empty line: zero)."""
+    def lines():
+        try:
+            yield from stream_in
+        except (OSError, ValueError):       # no readable standard input (a service, a test harness)
+            return
+
     def main() -> None:
-        for line in stream_in:
+        for line in lines():
             if stop.is_set():
                 return
             parts = line.split()
-            if not parts or parts[0].lower() == "stop":
+            word = parts[0].lower() if parts else ""
+            if word == "stop":
+                server.teleop(0.0, 0.0) if teleop else None
+                server.stop_group("operator's stop")
+                continue
+            if word == "resume":
+                server.group_stopped = None
+                server.command("resume", "*")
+                continue
+            if not teleop:
+                log.warning("operator: commands are 'stop' and 'resume', got %r", line.strip())
+                continue
+            if not parts:
                 server.teleop(0.0, 0.0)
                 continue
             try:
                 v, w = float(parts[0]), float(parts[1]) if len(parts) > 1 else 0.0
             except ValueError:
-                log.warning("teleop: expected 'V W' in m/s and rad/s, got %r", line.strip())
+                log.warning("teleop: expected 'V W' in m/s and rad/s, 'stop' or 'resume', got %r", line.strip())
                 continue
             if math.isfinite(v) and math.isfinite(w):
                 server.teleop(v, w)
-    th = threading.Thread(target=main, name="teleop-stdin", daemon=True)
+    th = threading.Thread(target=main, name="operator-stdin", daemon=True)
     th.start()
     return th
 
@@ -243,8 +262,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             poll, close_camera = _camera_source(cfg, server, truth, clock)
             server.camera_poll = poll
             closers.append(close_camera)
-            if cfg.leader_source == "teleop":
-                _teleop_reader(server, sys.stdin, stop)
+            if sys.stdin is not None and not sys.stdin.closed:
+                _operator_console(server, sys.stdin, stop, cfg.leader_source == "teleop")
         if names:
             out.mkdir(parents=True, exist_ok=True)
             csv_path = out / (f"{cfg.name}_{cfg.scenario.name}_{cfg.gains}.csv" if role == "all"
