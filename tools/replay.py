@@ -9,7 +9,6 @@ reproduces its behaviour without the robot. ``--robot`` overrides the profile th
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 

@@ -24,61 +24,31 @@ import logging
 import math
 import threading
 import time
-from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from ..clock import Clock, RealClock
 from ..link import SERIAL_RATES, CaptureWriter, Link, LinkError, open_link
 from ..profiles import ProfileError, RobotProfile, load_profile, profile_for_subtype
 from ..protocol import (
     CONFIG_TYPE, RESET_TYPES, Command, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket, MotorSip,
-    Packet, PacketParser, ParserStats, decode, decode_config, encode_command,
+    Packet, PacketParser, decode, encode_command,
 )
 from . import safety
 from .commands import CommandEncoder, Limits
-from .errors import ConnectError, HandshakeError, RobotClosed, SipTimeout
+from .errors import ConnectError, RobotClosed, SipTimeout
 from .handshake import (
-    SIP_TYPES, HandshakeOptions, Identity, PacketChannel, autodetect_baud, open_robot, switch_baud, synchronise,
+    HandshakeOptions, Identity, PacketChannel, autodetect_baud, open_robot, switch_baud, synchronise,
 )
+from .listeners import LinkEvents, LinkListener, SipListener, SipListeners
 from .motion import RVEL0, VEL0, Channel, MotionSetpoint
+from .reconnect import Backoff, stop_burst
 from .state import LinkState, RobotState, StateTracker
+from .stats import ClientStats, Counters
 
 log = logging.getLogger(__name__)
 
-SipListener = Callable[[RobotState], None]
-LinkListener = Callable[[LinkState, str], None]
-
 _PULSE = encode_command(Command.PULSE)
 _UP = (LinkState.CONNECTED, LinkState.STALE)
-
-
-@dataclass(frozen=True)
-class ClientStats:
-    """Counters since the client was made (a snapshot)."""
-
-    packets: int  #: valid packets received
-    sips: int  #: motor SIPs received
-    bad_checksum: int  #: complete packets whose checksum failed
-    bytes_dropped: int  #: bytes discarded while resynchronising
-    bad_header: int
-    bad_length: int
-    parser_timeouts: int  #: packets abandoned by the 100 ms inter-byte timeout
-    malformed: int  #: valid packets whose payload did not fit their type
-    bytes_in: int
-    bytes_out: int
-    commands_sent: int  #: packets written
-    commands_dropped: int  #: application commands refused because the link was down
-    command_timeouts: int  #: times the client zeroed velocity because the application went quiet
-    clamped: int  #: requests clamped to the limits
-    link_losses: int
-    reconnects: int  #: successful reconnections
-    reconnect_attempts: int
-    listener_errors: int  #: exceptions raised by SIP listeners (logged, otherwise ignored)
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
 
 
 def _positive(name: str, value: float, unit: str = "s") -> float:
@@ -133,7 +103,6 @@ class Robot:
         self.stale_timeout = min(float(stale_timeout), self.link_timeout)
         self.heartbeat = float(heartbeat)
         self._backoff = (float(backoff[0]), float(backoff[1]))
-        self._max_attempts = max_reconnect_attempts
         self._hs = handshake or HandshakeOptions()
         self._read_timeout = read_timeout
         self._handle_signals = handle_signals
@@ -167,22 +136,14 @@ class Robot:
         self._last_sip_t = -math.inf
         self._last_tx_t = -math.inf
         self._motion = MotionSetpoint(refresh=refresh, command_timeout=command_timeout)
-        self._sip_listeners: tuple[SipListener, ...] = ()
-        self._link_listeners: tuple[LinkListener, ...] = ()
-        self._events: deque[tuple[LinkState, str]] = deque()
-        self._dispatch_lock = threading.Lock()
+        self._counters = Counters()
+        self._sip_listeners = SipListeners(self.name, on_error=lambda: self._counters.add("listener_errors"))
+        self._link_events = LinkEvents(self.name)
         self._closed = False
         self._settings: dict[str, bytes] = {}  # persistent requests re-applied after a reconnect
         self._limit_requests: dict[str, float] = {}
 
-        self._parser_totals = ParserStats()
-        self._counts = dict(malformed=0, bytes_in=0, bytes_out=0, commands_sent=0, commands_dropped=0,
-                            command_timeouts=0, link_losses=0, reconnects=0, reconnect_attempts=0,
-                            listener_errors=0)
-        self._failed_listeners: set[int] = set()
-        self._next_attempt = 0.0
-        self._attempt_delay = self._backoff[0]
-        self._attempts_this_outage = 0
+        self._retry = Backoff(self._backoff[0], self._backoff[1], max_reconnect_attempts)
         self._baud_switched = False
 
     @classmethod
@@ -249,7 +210,7 @@ class Robot:
         if self._handle_signals:
             safety.install_signal_handlers()
         safety.register(self)
-        self._events.clear()  # nobody can have listened to the first connection yet
+        self._link_events.clear()  # nobody can have listened to the first connection yet
         self._keeper = threading.Thread(target=self._keeper_main, name=f"aria-keeper {self.name}", daemon=True)
         self._keeper.start()
 
@@ -325,7 +286,7 @@ class Robot:
             if tracked:
                 self._tracking_session = None
             if self._parser is parser:
-                self._add_parser_stats(parser.stats)
+                self._counters.retire_parser(parser.stats)
                 self._parser = None
         if tracked and self.capture is not None:
             self.capture.mark(self.clock.now(), "untrack")
@@ -370,7 +331,7 @@ class Robot:
         try:
             record = decode(packet, self.profile)
         except MalformedPacket as exc:
-            self._counts["malformed"] += 1
+            self._counters.add("malformed")
             log.debug("%s: malformed packet 0x%02X: %s", self.name, kind, exc)
             return
         if isinstance(record, MotorSip):
@@ -384,11 +345,7 @@ class Robot:
                 with self._lock:
                     if self._link_state is LinkState.STALE and session == self._session:
                         self._set_link_state(LinkState.CONNECTED, "SIPs arriving again")
-            for fn in self._sip_listeners:
-                try:
-                    fn(state)
-                except Exception:  # noqa: BLE001 - a listener must not kill the reader
-                    self._listener_failed(fn)
+            self._sip_listeners.call(state)
         elif isinstance(record, IoRecord):
             with self._cond:
                 self._tracker.update_io(record)
@@ -399,16 +356,6 @@ class Robot:
             self.config = record
         elif kind in RESET_TYPES:
             self._lost(f"robot reports a microcontroller reset (packet 0x{kind:02X})", session)
-
-    def _listener_failed(self, fn: Callable) -> None:
-        self._counts["listener_errors"] += 1
-        key = id(fn)
-        if key in self._failed_listeners:
-            log.debug("%s: SIP listener %r failed again", self.name, fn, exc_info=True)
-        else:
-            self._failed_listeners.add(key)
-            log.exception("%s: SIP listener %r failed (further failures of it are logged at debug level)",
-                          self.name, fn)
 
     # ------------------------------------------------------------------ keeper thread
     def _keeper_main(self) -> None:
@@ -444,7 +391,7 @@ class Robot:
                 self._set_link_state(LinkState.STALE, f"no SIP for {silent:.2f} s")
             frames: list[bytes] = []
             if self._motion.expired(now):
-                self._counts["command_timeouts"] += 1
+                self._counters.add("command_timeouts")
                 log.warning("%s: no motion command for %.2f s (command timeout): commanding zero velocity",
                             self.name, self._motion.command_timeout)
                 frames += self._motion.hold_zero(now)
@@ -459,58 +406,35 @@ class Robot:
         if not self._reconnect:
             self._give_up("link lost and reconnect is off")
             return
-        if now < self._next_attempt:
+        if not self._retry.due(now):
             return
-        if self._max_attempts is not None and self._attempts_this_outage >= self._max_attempts:
-            self._give_up(f"gave up after {self._attempts_this_outage} reconnect attempts")
+        if self._retry.exhausted:
+            self._give_up(f"gave up after {self._retry.attempts} reconnect attempts")
             return
-        self._attempts_this_outage += 1
-        self._counts["reconnect_attempts"] += 1
+        attempt = self._retry.start_attempt()
+        self._counters.add("reconnect_attempts")
         old = self._reader
         if old is not None and old is not threading.current_thread():
             old.join(timeout=2.0)  # it stops after its current chunk (one read timeout at most)
         self._close_link()
         try:
             link = self._open_link()
-        except ConnectError as exc:
-            self._schedule_retry(now, str(exc))
-            return
-        with self._lock:
-            if self._closing:
-                link.close()
-                return
-            self._link = link
-        self._stop_burst(link)
-        try:
+            with self._lock:
+                if self._closing:
+                    link.close()
+                    return
+                self._link = link
+            # first of all the robot stops: at the switched rate too, if it may still be there
+            rates = [self.profile.switch_to_baud_rate] if self._baud_switched else []
+            stop_burst(link, rates + [self._base_baud])
             self._run_session(link, first=False)
         except (ConnectError, LinkError, OSError) as exc:
             self._close_link()
-            self._schedule_retry(now, str(exc))
+            delay = self._retry.failed(self.clock.now())
+            log.info("%s: reconnect attempt %d failed (%s); next in %.1f s", self.name, attempt, exc, delay)
             return
-        self._counts["reconnects"] += 1
-        self._attempts_this_outage = 0
-        self._attempt_delay = self._backoff[0]
-
-    def _schedule_retry(self, now: float, reason: str) -> None:
-        delay = self._attempt_delay
-        self._attempt_delay = min(self._attempt_delay * 2, self._backoff[1])
-        self._next_attempt = now + delay
-        log.info("%s: reconnect attempt %d failed (%s); next in %.1f s", self.name,
-                 self._attempts_this_outage, reason, delay)
-
-    def _stop_burst(self, link: Link) -> None:
-        """First thing on a re-opened link: zero velocity and CLOSE, at the switched rate if the
-        robot may still be there, then at the base rate (the handshake follows)."""
-        frames = VEL0 + RVEL0 + encode_command(Command.CLOSE, 1)
-        rates = [self.profile.switch_to_baud_rate] if (self._baud_switched and link.supports_baud) else []
-        try:
-            for rate in rates + [self._base_baud]:
-                if link.supports_baud:
-                    link.set_baud(rate)
-                link.write(frames)
-                link.drain_output()
-        except (LinkError, ValueError) as exc:
-            log.debug("%s: stop burst failed: %s", self.name, exc)
+        self._counters.add("reconnects")
+        self._retry.reset(self.clock.now())
 
     def _give_up(self, reason: str) -> None:
         with self._lock:
@@ -530,20 +454,13 @@ class Robot:
             return
         self._link_state = state
         self._link_reason = reason
-        self._events.append((state, reason))
+        self._link_events.post(state, reason)
         with self._keeper_cond:
             self._keeper_cond.notify_all()
 
     def _dispatch_events(self) -> None:
         """Tell the link listeners about state changes (keeper thread, or the thread that closes)."""
-        with self._dispatch_lock:
-            while self._events:
-                state, reason = self._events.popleft()
-                for fn in self._link_listeners:
-                    try:
-                        fn(state, reason)
-                    except Exception:  # noqa: BLE001 - a listener must not kill the keeper
-                        log.exception("%s: link listener %r failed", self.name, fn)
+        self._link_events.dispatch()
 
     def _lost(self, reason: str, session: int) -> None:
         with self._lock:
@@ -551,10 +468,8 @@ class Robot:
                 return
             self._session += 1  # the reader of the old session stops after its current chunk
             self._motion.clear()  # nothing resumes after a reconnect
-            self._counts["link_losses"] += 1
-            self._attempts_this_outage = 0
-            self._attempt_delay = self._backoff[0]
-            self._next_attempt = self.clock.now()
+            self._counters.add("link_losses")
+            self._retry.reset(self.clock.now())
             self._set_link_state(LinkState.LOST, reason)
         log.warning("%s: link lost: %s", self.name, reason)
         with self._cond:
@@ -562,18 +477,12 @@ class Robot:
         with self._keeper_cond:
             self._keeper_cond.notify_all()
 
-    def _add_parser_stats(self, s: ParserStats) -> None:
-        p = self._parser_totals
-        for name in ("bytes_in", "packets", "bytes_dropped", "bad_header", "bad_length", "bad_checksum",
-                     "timeouts", "oversize"):
-            setattr(p, name, getattr(p, name) + getattr(s, name))
-
     def _close_link(self) -> None:
         with self._lock:
             link, self._link = self._link, None
         if link is not None:
-            self._counts["bytes_in"] += link.bytes_in
-            self._counts["bytes_out"] += link.bytes_out
+            self._counters.add("bytes_in", link.bytes_in)
+            self._counters.add("bytes_out", link.bytes_out)
             link.close()
 
     # ------------------------------------------------------------------ writing
@@ -589,14 +498,14 @@ class Robot:
                 self._lost(f"write failed: {exc}", self._session)
                 return False
             self._last_tx_t = t
-            self._counts["commands_sent"] += len(frames)
+            self._counters.add("commands_sent", len(frames))
             return True
 
     def _command(self, frames: list[bytes]) -> bool:
         self._check_open()
         with self._lock:
             if self._link_state not in _UP:
-                self._counts["commands_dropped"] += 1
+                self._counters.add("commands_dropped")
                 log.debug("%s: link %s; command not sent", self.name, self._link_state.value)
                 return False
             return self._write(frames)
@@ -645,24 +554,11 @@ class Robot:
     def stats(self) -> ClientStats:
         """Packet and link counters (a snapshot)."""
         with self._lock:
-            p = ParserStats(**self._parser_totals.__dict__)
-            if self._parser is not None:
-                s = self._parser.stats
-                for name in p.__dict__:
-                    setattr(p, name, getattr(p, name) + getattr(s, name))
-            link = self._link
-            c = dict(self._counts)
-            if link is not None:
-                c["bytes_in"] += link.bytes_in
-                c["bytes_out"] += link.bytes_out
-            return ClientStats(
-                packets=p.packets, sips=self._sip_seq, bad_checksum=p.bad_checksum, bytes_dropped=p.bytes_dropped,
-                bad_header=p.bad_header, bad_length=p.bad_length, parser_timeouts=p.timeouts,
-                malformed=c["malformed"], bytes_in=c["bytes_in"], bytes_out=c["bytes_out"],
-                commands_sent=c["commands_sent"], commands_dropped=c["commands_dropped"],
-                command_timeouts=c["command_timeouts"], clamped=self._encoder.clamped if self._encoder else 0,
-                link_losses=c["link_losses"], reconnects=c["reconnects"],
-                reconnect_attempts=c["reconnect_attempts"], listener_errors=c["listener_errors"])
+            parser, link = self._parser, self._link
+            return self._counters.snapshot(
+                live_parser=parser.stats if parser is not None else None,
+                live_bytes=(link.bytes_in, link.bytes_out) if link is not None else (0, 0),
+                sips=self._sip_seq, clamped=self._encoder.clamped if self._encoder else 0)
 
     def wait_for_sip(self, timeout: float = 1.0) -> RobotState:
         """Block until the next SIP arrives (at most ``timeout`` s of the client's clock); return its state.
@@ -688,26 +584,19 @@ class Robot:
 
     def add_listener(self, fn: SipListener) -> None:
         """Call ``fn(state)`` for every SIP, from the client's reader thread (keep it short; exceptions
-        are logged and ignored)."""
-        if not callable(fn):
-            raise ValueError(f"listener must be callable, got {fn!r}")
-        with self._lock:
-            self._sip_listeners = self._sip_listeners + (fn,)
+        are logged once per listener and otherwise ignored)."""
+        self._sip_listeners.add(fn)
 
     def remove_listener(self, fn: SipListener) -> None:
-        with self._lock:
-            self._sip_listeners = tuple(f for f in self._sip_listeners if f is not fn)
+        self._sip_listeners.remove(fn)
 
     def add_link_listener(self, fn: LinkListener) -> None:
-        """Call ``fn(link_state, reason)`` whenever the link state changes (from a client thread)."""
-        if not callable(fn):
-            raise ValueError(f"link listener must be callable, got {fn!r}")
-        with self._lock:
-            self._link_listeners = self._link_listeners + (fn,)
+        """Call ``fn(link_state, reason)`` whenever the link state changes (from the keeper thread, or
+        the thread that closes; never with a client lock held)."""
+        self._link_events.add(fn)
 
     def remove_link_listener(self, fn: LinkListener) -> None:
-        with self._lock:
-            self._link_listeners = tuple(f for f in self._link_listeners if f is not fn)
+        self._link_events.remove(fn)
 
     # ------------------------------------------------------------------ public: motion
     def set_velocity(self, v: float, w: float = 0.0) -> tuple[float, float]:
