@@ -72,8 +72,9 @@ def test_velocity_square_tracks_the_true_pose(kind):
             assert th > 2 * math.pi - 0.2
 
 
-def test_limits_clamp_and_log_once(caplog):
-    with emulated("tcp") as (emu, er, _):
+@pytest.mark.parametrize("kind", TRANSPORTS)
+def test_limits_clamp_and_log_once(kind, caplog):
+    with emulated(kind) as (emu, er, _):
         with Robot.connect(er.url, handle_signals=False) as robot:
             robot.enable_motors()
             lim = robot.limits
@@ -112,8 +113,9 @@ def test_bad_arguments_are_refused_with_the_name():
                 robot.wait_for_sip(0)
 
 
-def test_heartbeat_keeps_the_watchdog_quiet_while_idle():
-    with emulated("pty", virtual=True, speed=10) as (emu, er, clock):
+@pytest.mark.parametrize("kind", TRANSPORTS)
+def test_heartbeat_keeps_the_watchdog_quiet_while_idle(kind):
+    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             t0 = clock.now()
             n0 = len(er.commands)
@@ -167,8 +169,9 @@ def test_refreshed_commands_do_not_time_out():
             assert er.body.v == pytest.approx(0.2)
 
 
-def test_wheel_velocities_and_estop():
-    with emulated("tcp", virtual=True, speed=10) as (emu, er, clock):
+@pytest.mark.parametrize("kind", TRANSPORTS)
+def test_wheel_velocities_and_estop(kind):
+    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             robot.enable_motors()
             left, right = robot.set_wheel_velocities(0.2, 0.3)
@@ -186,8 +189,9 @@ def test_wheel_velocities_and_estop():
             assert wait_until(lambda: er.body.v == 0.0, 10)
 
 
-def test_sonar_encoder_and_io_requests():
-    with emulated("pty", virtual=True, speed=10) as (emu, er, clock):
+@pytest.mark.parametrize("kind", TRANSPORTS)
+def test_sonar_encoder_and_io_requests(kind):
+    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             robot.request_encoders(True)
             robot.request_io("continuous")
@@ -199,8 +203,9 @@ def test_sonar_encoder_and_io_requests():
             assert wait_until(lambda: not er.firmware.encoder_stream and er.firmware.io_mode == 0, 10)
 
 
-def test_listeners_wait_for_sip_and_threads():
-    with emulated("inproc", virtual=True, speed=10) as (emu, er, clock):
+@pytest.mark.parametrize("kind", TRANSPORTS + ("inproc",))
+def test_listeners_wait_for_sip_and_threads(kind):
+    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             seen: list = []
             threads: set = set()

@@ -9,13 +9,15 @@
 Modules, one job each: ``robot`` (the :class:`Robot` and its threads), ``handshake`` (SYNC/OPEN/CONFIG,
 baud switch and detection), ``state`` (:class:`RobotState`, :class:`StateTracker`, :class:`LinkState`),
 ``commands`` (SI to packets, limits and clamping), ``motion`` (refresh and command timeout),
-``safety`` (exit paths), ``replay`` (captures back through the parser), ``errors``.
+``reconnect`` (backoff, stop burst), ``listeners`` (callbacks), ``stats`` (counters), ``safety`` (exit
+paths), ``replay`` (captures back through the parser), ``errors``.
 """
 from .commands import CommandEncoder, Limits
 from .errors import ConnectError, HandshakeError, RobotClosed, RobotError, SipTimeout
 from .handshake import HandshakeOptions, Identity
 from .replay import ReplayResult, replay_capture, replay_records
-from .robot import ClientStats, Robot
+from .robot import Robot
+from .stats import ClientStats
 from .state import LinkState, RobotState, StateTracker
 
 __all__ = [
