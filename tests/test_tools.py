@@ -121,3 +121,38 @@ def test_console_scripts_installed():
                              capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
         assert ("capture" if name == "aria-replay" else "--port URL") in out.stdout
+
+
+def test_drive_teleop_dead_man_over_a_terminal():
+    """aria-drive --teleop in a child process whose stdin is a pseudo-terminal we type into."""
+    import os
+    import time
+
+    with emulated("tcp") as (emu, er, _):
+        master, slave = os.openpty()
+        proc = subprocess.Popen([sys.executable, "-m", "aria_tools.drive", "--port", er.url, "--teleop",
+                                 "--deadman", "0.3", "--speed", "0.3"],
+                                stdin=slave, stdout=subprocess.PIPE, stderr=slave, text=True)
+        try:
+            assert wait_until(lambda: er.body.enabled, 15)  # connected, motors enabled
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:  # hold "w" (auto-repeat)
+                os.write(master, b"w")
+                time.sleep(0.03)
+            assert er.body.v > 0.1
+            t_release = er.world.now()  # the emulator's clock, as the command log's times
+            n0 = len(er.commands)
+            # released: within the dead-man time the client commands zero velocity
+            assert wait_until(lambda: any(c.name == "VEL" and c.arg == 0 for c in er.commands[n0:]), 3)
+            t_zero = next(c.t_s for c in er.commands[n0:] if c.name == "VEL" and c.arg == 0)
+            assert t_zero - t_release < 0.3 + 0.3
+            assert wait_until(lambda: er.body.v == 0.0, 5)
+            os.write(master, b"q")
+            assert proc.wait(15) == 0
+            names = [c.name for c in er.commands]
+            assert names[-2:] == ["ENABLE", "CLOSE"] and not er.body.enabled
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            os.close(master)
+            os.close(slave)
