@@ -583,8 +583,9 @@ class Robot:
             return self._state
 
     def add_listener(self, fn: SipListener) -> None:
-        """Call ``fn(state)`` for every SIP, from the client's reader thread (keep it short; exceptions
-        are logged once per listener and otherwise ignored)."""
+        """Call ``fn(state)`` for every SIP, from the client's reader thread (the first SIPs after a
+        reconnect come from the keeper thread, which runs that handshake). Keep it short; exceptions
+        are logged once per listener and otherwise ignored."""
         self._sip_listeners.add(fn)
 
     def remove_listener(self, fn: SipListener) -> None:
