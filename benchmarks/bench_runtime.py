@@ -6,6 +6,9 @@
    the client handing the SIP to the agent (its SIP listener, called by the reader thread right after parsing)
    to the command's bytes written to the port (``set_velocity`` returned), through the estimator, the formation
    geometry, the controller and the gain decision. Reported as p50/p99/max per gain mode. Goal: p99 <= 2 ms.
+   Also in **the lab layout**: the robots on the TCP emulator (``aria-emulator --tcp``, its own process) and
+   one process per role (``rhlf run --role server`` and ``--role agent --robot R1/R2/R3``) over Zenoh on
+   loopback, as on three onboard PCs and a workstation, except that here they share two cores.
 2. Wall time of the whole demo (A, B, C) in virtual lock-step, with ``--gains paper`` and ``--gains fast``.
    Goal: <= 90 s.
 
@@ -37,11 +40,87 @@ def latency(gains: str, seconds: float, out: Path) -> dict:
                    "R2": {"port": f"emu://bench-{gains}-R2"}, "R3": {"port": f"emu://bench-{gains}-R3"}},
     })
     result = run_lab(cfg, "all", out_dir=out / gains, duration_s=seconds)
-    tracks = read_run_csv(result.log_path)
-    lat = np.concatenate([tracks[f]["latency_s"][tracks[f]["state"] == "running"] for f in ("R2", "R3")])
-    lat = lat[np.isfinite(lat)] * 1e3
+    return _stats(gains, [read_run_csv(result.log_path)[f] for f in ("R2", "R3")])
+
+
+def _stats(gains: str, tracks) -> dict:
+    run = [tr["state"] == "running" for tr in tracks]
+    lat = np.concatenate([tr["latency_s"][ok] for tr, ok in zip(tracks, run)])
+    dec = np.concatenate([tr["decision_time_s"][ok] for tr, ok in zip(tracks, run)])
+    lat, dec = lat[np.isfinite(lat)] * 1e3, dec[np.isfinite(dec)] * 1e3
     return {"gains": gains, "n": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),
-            "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}
+            "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max()),
+            "decision_p50_ms": float(np.percentile(dec, 50)), "decision_p99_ms": float(np.percentile(dec, 99))}
+
+
+def _line(r: dict) -> str:
+    ok = "met" if r["p99_ms"] <= 2.0 else "NOT met"
+    return (f"  {r['gains']:<9} n={r['n']:5d}  p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms"
+            f"  (of which gain decision p50 {r['decision_p50_ms']:.3f} / p99 {r['decision_p99_ms']:.3f} ms)"
+            f"  goal p99 <= 2 ms: {ok}")
+
+
+def latency_lab_layout(gains: str, seconds: float, out: Path) -> dict:
+    """The same figure with one process per robot and the server (see the module docstring)."""
+    import socket
+    import subprocess
+
+    scenario = "switch"
+    poses = {"R1": "0.5,1.5,0", "R2": "0,2.5,-1.5707963", "R3": "0.5,0,1.5707963"}
+    emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0",
+                            "--robot", f"amigo-sh:R1@{poses['R1']}", "--robot", f"p3dx-sh:R2@{poses['R2']}",
+                            "--robot", f"p3dx-sh:R3@{poses['R3']}"], stdout=subprocess.PIPE, text=True)
+    procs = []
+    try:
+        urls = {}
+        while len(urls) < 3:
+            line = emu.stdout.readline()
+            if not line:
+                raise RuntimeError("aria-emulator ended before printing its endpoints")
+            name, url = line.split()[:2]
+            urls[name] = url
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        folder = out / f"lab-{gains}"
+        folder.mkdir(parents=True, exist_ok=True)
+        cfg = folder / "lab.toml"
+        cfg.write_text(f"""
+[team]
+name = "benchlab"
+clock = "real"
+log_dir = "{folder}"
+[scenario]
+file = "{scenario}"
+gains = "{gains}"
+[camera]
+source = "none"
+[bus]
+backend = "zenoh"
+listen = ["tcp/127.0.0.1:{port}"]
+connect = ["tcp/127.0.0.1:{port}"]
+[robots.R1]
+port = "{urls['R1']}"
+profile = "amigo-sh"
+[robots.R2]
+port = "{urls['R2']}"
+[robots.R3]
+port = "{urls['R3']}"
+""")
+        base = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg), "--duration", str(seconds)]
+        procs.append(subprocess.Popen(base + ["--role", "server"], stdin=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))
+        for r in ("R1", "R2", "R3"):
+            procs.append(subprocess.Popen(base + ["--role", "agent", "--robot", r], stderr=subprocess.DEVNULL))
+        for p in procs:
+            p.wait(timeout=seconds + 60)
+        return _stats(gains, [read_run_csv(folder / f"benchlab_{f}.csv")[f] for f in ("R2", "R3")])
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        emu.terminate()
+        emu.wait(10)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,10 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(tmp)
         print(f"SIP -> command latency, followers R2 and R3, {args.seconds:g} s real time, three robots:")
         for gains in ("constant", "paper", "fast"):
-            r = latency(gains, args.seconds, out)
-            ok = "met" if r["p99_ms"] <= 2.0 else "NOT met"
-            print(f"  {gains:<9} n={r['n']:5d}  p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
-                  f"max {r['max_ms']:.3f} ms   (goal p99 <= 2 ms: {ok})")
+            print(_line(latency(gains, args.seconds, out)))
+        print("the same, lab layout (TCP emulator, server and one agent per robot in their own processes, Zenoh):")
+        for gains in ("constant", "paper", "fast"):
+            print(_line(latency_lab_layout(gains, args.seconds, out)))
         if not args.skip_demo:
             for mode in ("paper", "fast"):
                 t0 = time.perf_counter()
