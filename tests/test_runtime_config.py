@@ -118,6 +118,7 @@ def test_defaults_are_loopback_for_zenoh():
     ({"bus__user": "u"}, "bus.password"),
     ({"bus__tls_root_ca": "/no/such/ca.pem"}, "bus.tls_root_ca"),
     ({"emulator__faults": {"R9": "corrupt=0.01"}}, "emulator.faults.R9"),
+    ({"emulator__faults": {"R2": "explode=1"}}, "emulator.faults.R2"),
     ({"extra": {}}, "extra"),
 ])
 def test_invalid_field_is_named(changes, field):
@@ -149,6 +150,11 @@ def test_plaintext_network_needs_explicit_consent():
     cfg = lab_config_from_dict(_cfg(bus={"backend": "zenoh", "listen": ["tcp/192.168.1.5:7447"],
                                          "allow_plaintext_network": True}))
     assert cfg.bus.server.listen == ("tcp/192.168.1.5:7447",)
+
+
+def test_fault_spec_is_passed_on():
+    cfg = lab_config_from_dict(_cfg(emulator={"seed": 4, "faults": {"R2": "corrupt=0.01,unplug=1@5"}}))
+    assert cfg.emulator_faults == {"R2": "corrupt=0.01,unplug=1@5"} and cfg.emulator_seed == 4
 
 
 def test_leader_file(tmp_path):

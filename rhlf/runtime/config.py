@@ -489,6 +489,11 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
             raise ConfigError(f"emulator.faults.{rname}", "not a robot of this configuration")
         if not isinstance(spec, str):
             raise ConfigError(f"emulator.faults.{rname}", "must be a fault spec string such as \"corrupt=0.01\"")
+        from aria_link.emulator.faults import FaultSpec, FaultSpecError
+        try:
+            FaultSpec.parse(spec)
+        except FaultSpecError as exc:
+            raise ConfigError(f"emulator.faults.{rname}", str(exc)) from None
     if emu and not any(r.emulated for r in robots.values()):
         raise ConfigError("emulator", "no robot is emulated (emu://), so this table has no effect; remove it")
     duration = _num(team, "duration_s", "team.", scenario.duration, positive=True)
