@@ -29,7 +29,7 @@ def _angle_diff(a: float, b: float) -> float:
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_square_with_moves_and_headings_lands_on_the_true_pose(kind):
-    with emulated(kind, virtual=True, speed=10) as (emu, er, clock):
+    with emulated(kind, virtual=True, speed=16) as (emu, er, clock):
         with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
             robot.enable_motors()
             robot.set_limits(v_max=0.5, w_max=math.radians(90))
