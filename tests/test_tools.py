@@ -156,3 +156,12 @@ def test_drive_teleop_dead_man_over_a_terminal():
                 proc.kill()
             os.close(master)
             os.close(slave)
+
+
+def test_monitor_live_view_refreshes(emu_tcp, capsys, monkeypatch):
+    emu, er, _ = emu_tcp
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: True)
+    assert monitor.main(["--port", er.url, "--count", "3"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\x1b[H\x1b[2J") == 3  # the screen is redrawn for every SIP
+    assert "battery  12.5 V" in out and "sonar  0- 7 (m)" in out and "link connected" in out
