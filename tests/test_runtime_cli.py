@@ -56,3 +56,20 @@ def test_demo_command_line(tmp_path, capsys):
     assert "backwards" in out and "wall time" in out
     assert json.loads((tmp_path / "summary.json").read_text())[0]["experiment"] == "C"
     assert main(["demo", "--only", "XYZ"]) == 2
+
+
+def test_unreachable_robot_is_a_clean_error(tmp_path, capsys):
+    cfg = tmp_path / "real.toml"
+    cfg.write_text((EXAMPLES / "lab-emulated.toml").read_text()
+                   .replace('clock = "virtual"', 'clock = "real"').replace('source = "emulated"', 'source = "none"')
+                   .replace('port = "emu://R1"', 'port = "socket://127.0.0.1:9"'))
+    assert main(["run", str(cfg), "--duration", "1", "--out", str(tmp_path / "o")]) == 1
+    assert "rhlf run:" in capsys.readouterr().err
+
+
+def test_demo_without_matplotlib_says_how_to_get_figures(tmp_path, monkeypatch):
+    from rhlf.runtime import demo as demo_mod
+    monkeypatch.setattr(demo_mod, "plotting_available", lambda: False)
+    results = demo_mod.run_demo(tmp_path, keys="C", duration_s=3.0)
+    assert results[0].figures == [] and not list(tmp_path.glob("*.png"))
+    assert "pip install 'aria-link-rhlf[plot]'" in demo_mod.format_report(results, tmp_path, 1.0)

@@ -50,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"rhlf run: {exc}", file=sys.stderr)
         return 2
+    except (ConnectionError, OSError, RuntimeError, TimeoutError) as exc:
+        # every robot opened so far has been stopped and closed on the way out
+        print(f"rhlf run: {exc}", file=sys.stderr)
+        return 1
     if result.document is not None and result.document.get("lost"):
         print(f"rhlf run: robots lost during the run: {', '.join(result.document['lost'])}", file=sys.stderr)
         return 1

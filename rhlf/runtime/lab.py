@@ -249,7 +249,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             specs = [RobotSpec(cfg.robots[n].profile or ("amigo-sh" if n == cfg.scenario.group_leader else "p3dx-sh"),
                                name=cfg.robots[n].port[len("emu://"):], faults=cfg.emulator_faults.get(n),
                                pose=(cfg.scenario.robots[n].x, cfg.scenario.robots[n].y, cfg.scenario.robots[n].theta))
-                     for n in names]
+                     for n in names if cfg.robots[n].emulated]
             emulator = Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
         if role in ("all", "server"):
             buses.append(make_bus(cfg.server_id))
@@ -257,7 +257,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                  lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt)
             truth = None
             if emulator is not None:
-                port_to_name = {cfg.robots[n].port[len("emu://"):]: n for n in names}
+                port_to_name = {cfg.robots[n].port[len("emu://"):]: n for n in names if cfg.robots[n].emulated}
                 truth = lambda: {port_to_name[k]: v for k, v in emulator.true_poses().items()}  # noqa: E731
             poll, close_camera = _camera_source(cfg, server, truth, clock)
             server.camera_poll = poll
