@@ -252,3 +252,26 @@ def test_lock_step_is_deterministic(tmp_path):
         tr = read_run_csv(tmp_path / f"r{k}.csv")
         rows.append(np.c_[tr["R3"]["x"], tr["R3"]["e_y"], tr["R3"]["v_cmd"], tr["R3"]["w_cmd"]])
     assert rows[0].shape == rows[1].shape and np.array_equal(rows[0], rows[1])
+
+
+def test_operator_console_lines():
+    import io
+    from rhlf.runtime.lab import _operator_console
+
+    hub = InProcessHub()
+    clock = _Clock()
+    server = GroupServer("server", InProcessBus(hub), STOP.schedule, clock.now)
+    spy = InProcessBus(hub)
+    got = []
+    spy.subscribe("command", got.append)
+    th = _operator_console(server, io.StringIO("0.2 -0.1\nnonsense words\nstop\nresume\n"), threading.Event(), True)
+    th.join(5.0)
+    assert server._teleop == (0.0, 0.0), "stop also zeroes the teleop command"
+    actions = [(m.body["target"], m.body["action"]) for m in got]
+    assert ("*", "stop") in actions and ("*", "resume") in actions and server.group_stopped is None
+    got.clear()
+    th = _operator_console(server, io.StringIO("0.2 -0.1\n"), threading.Event(), True)
+    th.join(5.0)
+    server.step()
+    tele = [m.body for m in got if m.body["action"] == "teleop"]
+    assert tele and (tele[0]["v"], tele[0]["w"]) == (0.2, -0.1) and tele[0]["target"] == "R1"
