@@ -9,8 +9,9 @@ import threading
 import pytest
 
 from aria_link.client import LinkState, Robot, RobotClosed, SipTimeout
+from aria_link.emulator import FirmwareSettings
 
-from test_client_helpers import TRANSPORTS, emulated, wait_until
+from test_client_helpers import TRANSPORTS, emulated, raw_open, wait_until
 
 
 def _settle(robot, cycles: int = 3, timeout: float = 30.0) -> None:
@@ -129,14 +130,11 @@ def test_heartbeat_keeps_the_watchdog_quiet_while_idle(kind):
             assert robot.link_state is LinkState.CONNECTED
 
 
-def test_without_heartbeat_the_watchdog_would_trip():
-    # the control experiment: the same idle time with a heartbeat longer than the watchdog
-    with emulated("pty", virtual=True, speed=10) as (emu, er, clock):
-        with Robot.connect(er.url, clock=clock, heartbeat=5.0, handle_signals=False) as robot:
-            t0 = clock.now()
-            while clock.now() < t0 + 3.0:
-                robot.wait_for_sip(2.0)
-            assert er.firmware.stats.watchdog_trips >= 1
+def test_without_heartbeat_the_watchdog_trips():
+    # the control experiment: a bare client that opens the robot and then says nothing
+    with emulated("pty", settings=FirmwareSettings(watchdog_ms=500)) as (emu, er, _):
+        raw_open(er.url)
+        assert wait_until(lambda: er.firmware.stats.watchdog_trips >= 1, 5)
 
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
@@ -260,3 +258,13 @@ def test_wait_for_sip_times_out_when_the_robot_is_quiet():
             with pytest.raises(SipTimeout, match="no SIP within 0.5 s"):
                 for _ in range(5):
                     robot.wait_for_sip(0.5)
+
+
+def test_heartbeat_follows_a_short_watchdog():
+    with emulated("inproc", virtual=True, speed=10, settings=FirmwareSettings(watchdog_ms=600)) as (emu, er, clock):
+        with Robot.connect(er.url, clock=clock, handle_signals=False) as robot:
+            assert robot.heartbeat_interval == pytest.approx(0.15)
+            t0 = clock.now()
+            while clock.now() < t0 + 3.0:
+                robot.wait_for_sip(2.0)
+            assert er.firmware.stats.watchdog_trips == 0

@@ -11,29 +11,11 @@ import serial
 from aria_link.client import ConnectError, HandshakeError, HandshakeOptions, LinkState, Robot
 from aria_link.emulator import FirmwareSettings
 from aria_link.profiles import load_profile
-from aria_link.protocol import Command, PacketParser, encode_command
+from aria_link.protocol import Command, encode_command
 
-from test_client_helpers import TRANSPORTS, BaudProxy, emulated, silent_pty, silent_tcp, wait_until
+from test_client_helpers import TRANSPORTS, BaudProxy, emulated, raw_open, silent_pty, silent_tcp, wait_until
 
 FAST = HandshakeOptions(sync_timeout=0.25, max_sync_timeouts=3)
-
-
-def _raw_open(url: str, drive_mm_s: int | None = None) -> None:
-    """A bare client that syncs, OPENs (and optionally drives), then goes away without CLOSE."""
-    port = serial.serial_for_url(url, timeout=0.05)
-    parser = PacketParser()
-    try:
-        for step in (0, 1, 2):
-            port.write(encode_command(Command(step)))
-            got: list = []
-            assert wait_until(lambda: got.extend(parser.feed(port.read(64))) or any(p.type == step for p in got), 5)
-        port.write(encode_command(Command.OPEN, 1))
-        got = []
-        assert wait_until(lambda: got.extend(parser.feed(port.read(256))) or any(p.type in (0x32, 0x33) for p in got), 5)
-        if drive_mm_s is not None:
-            port.write(encode_command(Command.ENABLE, 1) + encode_command(Command.VEL, drive_mm_s))
-    finally:
-        port.close()
 
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
@@ -59,7 +41,7 @@ def test_fresh_robot_connects_and_reads_config(kind):
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_still_open_robot_is_closed_and_reconnected(kind):
     with emulated(kind) as (emu, er, _):
-        _raw_open(er.url)
+        raw_open(er.url)
         assert er.firmware.state == "open"
         with Robot.connect(er.url, handle_signals=False) as robot:
             assert robot.link_state is LinkState.CONNECTED
@@ -70,7 +52,7 @@ def test_still_open_robot_is_closed_and_reconnected(kind):
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_still_open_moving_robot_is_stopped_first(kind):
     with emulated(kind) as (emu, er, _):
-        _raw_open(er.url, drive_mm_s=300)
+        raw_open(er.url, drive_mm_s=300)
         assert wait_until(lambda: er.body.v > 0.1, 5)
         with Robot.connect(er.url, handle_signals=False) as robot:
             assert not robot.state.motors_enabled
@@ -182,7 +164,7 @@ def test_params_dir_overrides_by_robot_name(tmp_path):
 
 def _raw_open_then_switch(url: str) -> None:
     """A client that OPENs, switches the robot to 38400 with HOSTBAUD and dies without CLOSE."""
-    _raw_open(url)
+    raw_open(url)
     port = serial.serial_for_url(url, timeout=0.05)
     try:
         port.write(encode_command(Command.HOSTBAUD, 2))

@@ -14,10 +14,11 @@ from contextlib import contextmanager
 from typing import Callable, Iterator
 
 import pytest
+import serial
 
 from aria_link.clock import VirtualClock
 from aria_link.emulator import Emulator, FirmwareSettings, RobotSpec
-from aria_link.protocol import PacketParser, decode_command
+from aria_link.protocol import Command, PacketParser, decode_command, encode_command
 
 TRANSPORTS = ("pty", "tcp")
 
@@ -102,6 +103,24 @@ def sent_commands(capture_records) -> set[tuple]:
     return out
 
 
+def raw_open(url: str, drive_mm_s: int | None = None) -> None:
+    """A bare client that syncs, OPENs (and optionally drives), then goes away without CLOSE."""
+    port = serial.serial_for_url(url, timeout=0.05)
+    parser = PacketParser()
+    try:
+        for step in (0, 1, 2):
+            port.write(encode_command(Command(step)))
+            got: list = []
+            assert wait_until(lambda: got.extend(parser.feed(port.read(64))) or any(p.type == step for p in got), 5)
+        port.write(encode_command(Command.OPEN, 1))
+        got = []
+        assert wait_until(lambda: got.extend(parser.feed(port.read(256))) or any(p.type in (0x32, 0x33) for p in got), 5)
+        if drive_mm_s is not None:
+            port.write(encode_command(Command.ENABLE, 1) + encode_command(Command.VEL, drive_mm_s))
+    finally:
+        port.close()
+
+
 @contextmanager
 def silent_pty() -> Iterator[str]:
     """A pseudo-terminal nobody answers on; yields the device path."""
@@ -131,8 +150,6 @@ class BaudProxy:
     a real serial line. ``url`` is the device the client opens."""
 
     def __init__(self, target_url: str, robot_baud: int) -> None:
-        import serial
-
         self.robot_baud = robot_baud
         self.master, self._slave = os.openpty()
         import tty
@@ -189,7 +206,6 @@ class BaudProxy:
 
 @pytest.mark.parametrize("kind", TRANSPORTS)
 def test_harness_emulator_answers_sync0(kind):
-    import serial
     with emulated(kind) as (emu, robot, _):
         port = serial.serial_for_url(robot.url, timeout=0.05)
         try:

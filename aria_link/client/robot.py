@@ -359,7 +359,7 @@ class Robot:
 
     # ------------------------------------------------------------------ keeper thread
     def _keeper_main(self) -> None:
-        period = min(0.05, self.heartbeat / 4)
+        period = min(0.05, self.heartbeat_interval / 4)
         while not self._closing:
             with self._keeper_cond:
                 try:
@@ -396,7 +396,7 @@ class Robot:
                             self.name, self._motion.command_timeout)
                 frames += self._motion.hold_zero(now)
             frames += self._motion.due(now)
-            if not frames and now - self._last_tx_t >= self.heartbeat:
+            if not frames and now - self._last_tx_t >= self.heartbeat_interval:
                 frames.append(_PULSE)
             if frames:
                 self._write(frames)
@@ -526,6 +526,14 @@ class Robot:
     def link_state(self) -> LinkState:
         """Where the connection stands (CONNECTING, CONNECTED, STALE, LOST, CLOSED)."""
         return self._link_state
+
+    @property
+    def heartbeat_interval(self) -> float:
+        """Longest time (s) between packets to the robot: ``heartbeat``, or a quarter of the watchdog
+        time the robot's CONFIG reports if that is shorter."""
+        config = self.config
+        watchdog = (config.watchdog_ms or 0) / 1000.0 if config is not None else 0.0
+        return min(self.heartbeat, watchdog / 4) if watchdog > 0 else self.heartbeat
 
     @property
     def link_reason(self) -> str:
