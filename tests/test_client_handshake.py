@@ -208,3 +208,26 @@ def test_autobaud_on_a_baud_sensitive_link():
             # found streaming at 38400, CLOSEd (the robot went back to 9600), found again at 9600
             assert robot.baud == 9600
             robot.wait_for_sip(2.0)
+
+
+def test_late_config_is_asked_for_again_and_taken():
+    with emulated("tcp") as (emu, er, _):
+        fw = er.firmware
+        real = fw._open_command
+        dropped = []
+
+        def deaf_to_config(cmd, now):  # the first CONFIG requests go unanswered
+            if cmd.name == "CONFIG" and len(dropped) < 6:
+                dropped.append(now)
+                return
+            real(cmd, now)
+
+        fw._open_command = deaf_to_config
+        opts = dataclasses.replace(FAST, config_timeout=0.3)
+        with Robot.connect(er.url, handshake=opts, handle_signals=False) as robot:
+            assert robot.config is None
+            assert robot.limits.v_max == pytest.approx(2.2)  # the profile's maximum meanwhile
+            robot.set_limits(v_max=0.5)
+            assert wait_until(lambda: robot.config is not None, 15)
+            assert robot.limits.v_max == pytest.approx(0.5)  # the application's own limit survives
+            assert robot.config.trans_vel_max == 500  # the robot reports the SETV it got

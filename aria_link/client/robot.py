@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 
 _PULSE = encode_command(Command.PULSE)
 _UP = (LinkState.CONNECTED, LinkState.STALE)
+_CONFIG_REQUEST = encode_command(Command.CONFIG, 1)
+_CONFIG_RETRIES = 10  #: CONFIG requests after the handshake, one a second, while none has arrived
 
 
 def _positive(name: str, value: float, unit: str = "s") -> float:
@@ -143,6 +145,8 @@ class Robot:
         self._settings: dict[str, bytes] = {}  # persistent requests re-applied after a reconnect
         self._limit_requests: dict[str, float] = {}
 
+        self._config_requests = 0
+        self._last_config_request = -math.inf
         self._retry = Backoff(self._backoff[0], self._backoff[1], max_reconnect_attempts)
         self._baud_switched = False
 
@@ -353,9 +357,22 @@ class Robot:
             with self._cond:
                 self._tracker.update_encoder(record)
         elif kind == CONFIG_TYPE:
-            self.config = record
+            self._config_arrived(record)
         elif kind in RESET_TYPES:
             self._lost(f"robot reports a microcontroller reset (packet 0x{kind:02X})", session)
+
+    def _config_arrived(self, record: ConfigRecord) -> None:
+        """A CONFIG packet after the handshake (the one asked for then was lost): take its limits."""
+        first = self.config is None
+        self.config = record
+        if not first or self._encoder is None:
+            return
+        with self._lock:
+            self._encoder.limits = Limits.from_robot(self.profile, record)
+            if self._limit_requests:
+                self._write(self._encoder.limit_frames(**self._limit_requests))
+        log.info("%s: CONFIG arrived late; limits now v %.3f m/s, w %.3f rad/s", self.name,
+                 self._encoder.limits.v_max, self._encoder.limits.w_max)
 
     # ------------------------------------------------------------------ keeper thread
     def _keeper_main(self) -> None:
@@ -396,6 +413,11 @@ class Robot:
                             self.name, self._motion.command_timeout)
                 frames += self._motion.hold_zero(now)
             frames += self._motion.due(now)
+            if (self.config is None and self._config_requests < _CONFIG_RETRIES
+                    and now - self._last_config_request >= 1.0):
+                frames.append(_CONFIG_REQUEST)  # keep asking (ARIA asks again after connecting, too)
+                self._config_requests += 1
+                self._last_config_request = now
             if not frames and now - self._last_tx_t >= self.heartbeat_interval:
                 frames.append(_PULSE)
             if frames:
