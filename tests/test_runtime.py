@@ -275,3 +275,16 @@ def test_operator_console_lines():
     server.step()
     tele = [m.body for m in got if m.body["action"] == "teleop"]
     assert tele and (tele[0]["v"], tele[0]["w"]) == (0.2, -0.1) and tele[0]["target"] == "R1"
+
+
+def test_formation_change_from_the_server_is_adopted():
+    from rhlf.formation import Formation, Sbos, Schedule
+    side = Formation("side", STOP.schedule.robots, "R1", {"R2": Sbos("R2", "R1", 1.0, math.pi / 2)})
+    with EmulatedTeam(STOP, TeamSettings(gains="constant")) as team:
+        team.run(2.0)
+        team.server.schedule = Schedule.single(side)
+        team.run(4.0)
+        follower = team.agents["R2"]
+        assert follower.core.schedule == team.server.schedule
+        assert any("new formation schedule from server" in text for _, text in follower.events)
+        assert follower.state == "running"

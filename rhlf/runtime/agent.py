@@ -167,7 +167,8 @@ class RobotAgent:
             self.bus.reject(f"formation/{msg.sender}", f"{self.name}: unusable formation schedule: {exc}")
             return
         if schedule != self.core.schedule:
-            self.core.set_schedule(schedule)
+            with self._cycle_lock:          # not in the middle of a cycle
+                self.core.set_schedule(schedule)
             self._event(f"new formation schedule from {msg.sender}")
 
     def _on_command(self, msg: Message) -> None:
