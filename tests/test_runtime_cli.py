@@ -5,6 +5,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from aria_tools.rhlf_cli import main
@@ -73,3 +74,18 @@ def test_demo_without_matplotlib_says_how_to_get_figures(tmp_path, monkeypatch):
     results = demo_mod.run_demo(tmp_path, keys="C", duration_s=3.0)
     assert results[0].figures == [] and not list(tmp_path.glob("*.png"))
     assert "pip install 'aria-link-rhlf[plot]'" in demo_mod.format_report(results, tmp_path, 1.0)
+
+
+def test_leader_trajectory_from_a_file(tmp_path):
+    (tmp_path / "leader.csv").write_text("t_s, v_mps, w_radps\n0, 0.2, 0\n3, 0.2, 0.3\n5, 0, 0\n")
+    cfg = tmp_path / "file.toml"
+    cfg.write_text((EXAMPLES / "lab-emulated.toml").read_text()
+                   .replace('source = "program"       # the scenario\'s (v, w) program',
+                            'source = "file"\nfile = "leader.csv"')
+                   .replace('log_dir = "../runs/lab-emulated"', 'log_dir = "out"'))
+    assert main(["run", str(cfg), "--duration", "6"]) == 0
+    from rhlf.runtime.runlog import read_run_csv
+    r1 = read_run_csv(tmp_path / "out" / "emulated_switch_paper.csv")["R1"]
+    cmd = dict(zip(np.round(r1.t, 1), zip(r1["v_cmd"], r1["w_cmd"])))
+    assert cmd[2.0] == pytest.approx((0.2, 0.0)) and cmd[4.0] == pytest.approx((0.2, 0.3))
+    assert cmd[5.9][0] == pytest.approx(0.0, abs=0.04), "the file's last row ends the program"
