@@ -204,3 +204,30 @@ def test_fast_mode_matches_its_simulation(tmp_path):
                 assert got["ie2"] == pytest.approx(want["ie2"], rel=0.15), f
                 assert got["phases"][0]["t_e"] is not None
                 assert got["phases"][0]["t_e"] <= want["phases"][0]["t_e"] + 3.0
+
+
+def test_replugged_follower_stays_stopped_until_resume(tmp_path):
+    exp = Experiment("P", "switch", "paper", "replug")
+    seen = {}
+
+    def during(team, t):
+        if t >= 8.0 and "unplugged" not in seen:
+            unplug(team, "R3")
+            seen["unplugged"] = t
+        if t >= 9.0 and "replugged" not in seen:
+            with team.emulator.world.lock:
+                team.emulator["R3"].channel.replug()
+            seen["replugged"] = t
+        if 13.0 <= t < 13.1:
+            seen["v_stopped"] = abs(team.emulator["R3"].body.v)
+        if t >= 14.0 and "resumed" not in seen:
+            team.server.command("resume", "R3")
+            seen["resumed"] = t
+
+    r = run_experiment(exp, tmp_path, duration_s=18.0, plots=False, during=during)
+    tracks = read_run_csv(tmp_path / r.document["log"])
+    assert _states(tracks, "R3", 11.0, 14.0) == {"stopped"}, "reconnected, but no motion until resume"
+    assert seen["v_stopped"] < 1e-6
+    assert _states(tracks, "R3", 14.3, 18.0) == {"running"}
+    texts = [text for _, robot, text in r.document["events"] if robot == "R3"]
+    assert any("link lost" in x for x in texts) and "resume command" in texts

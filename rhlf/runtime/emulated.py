@@ -93,7 +93,7 @@ class RunOutcome:
     wall_s: float
     interrupted: bool = False
     events: list[tuple[float, str, str]] = field(default_factory=list)
-    """(team time s, robot, text) from the server and every agent."""
+    """(schedule time s, negative before the start; robot or ``*``; text) from the server and every agent."""
     lost: list[str] = field(default_factory=list)
 
 
@@ -274,8 +274,9 @@ class EmulatedTeam:
             interrupted = True       # Ctrl-C: stop here, keep what was logged, report it
         outcome = RunOutcome(t_end=(t - self.server.t0) if self.server.t0 is not None else 0.0,
                              wall_s=time.perf_counter() - wall0, interrupted=interrupted)
-        outcome.events = sorted(list(self.server.lost_events)
-                                + [(te, n, text) for n, a in self.agents.items() for te, text in a.events])
+        t0 = self.server.t0 or 0.0
+        outcome.events = sorted([(te - t0, n, text) for te, n, text in self.server.lost_events]
+                                + [(te - t0, n, text) for n, a in self.agents.items() for te, text in a.events])
         outcome.lost = sorted({r for _, r, what in self.server.lost_events if what.startswith("lost")})
         return outcome
 

@@ -321,7 +321,9 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
         if runlog is not None:
             runlog.close()
     wall = time.perf_counter() - wall0
-    events = sorted((server.lost_events if server else []) + [(t, n, x) for n, a in agents.items() for t, x in a.events])
+    t0 = (server.t0 if server is not None else next((a.core.t0 for a in agents.values()), None)) or 0.0
+    events = sorted([(t - t0, n, x) for t, n, x in (server.lost_events if server else [])]
+                    + [(t - t0, n, x) for n, a in agents.items() for t, x in a.events])
     doc = None
     if role == "all" and csv_path is not None and csv_path.stat().st_size > 0:
         extra = {"experiment": cfg.name, "title": cfg.source, "wall_time_s": wall, "interrupted": stop.is_set(),

@@ -3,7 +3,7 @@
 A run's document has the shape of ``rhlf simulate --json`` (built by :func:`rhlf.metrics.metrics_document` from
 :func:`rhlf.metrics.follower_metrics`, the control issue's own functions) plus what only a run over the
 protocol has: ``experiment``, ``title``, ``wall_time_s``, ``t_end``, ``interrupted``, ``lost`` (robots reported
-lost), ``events`` ([t, robot, text]), ``lost_sips`` (SIPs destroyed on each link), ``held_s`` (schedule time each
+lost), ``events`` ([t, robot, text], t in s of schedule time), ``lost_sips`` (SIPs destroyed on each link), ``held_s`` (schedule time each
 follower spent holding) and ``log`` (the CSV file name).
 
 The errors measured are the controller's own (e_x, e_y, e_θ of each cycle in which the follower tracked), as
