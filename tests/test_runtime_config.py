@@ -59,6 +59,11 @@ def test_zenoh_example_is_loopback():
     assert cfg.bus.agent.listen == ()          # agents never listen
 
 
+def test_tcp_emulator_example_loads():
+    cfg = load_lab_config(EXAMPLES / "lab-tcp-emulator.toml")
+    assert not cfg.emulated and cfg.camera.source == "none" and cfg.robots["R3"].port == "socket://127.0.0.1:8103"
+
+
 def test_three_robot_example_validates_with_its_files_present(tmp_path):
     d = tomllib.loads((EXAMPLES / "lab-three-robots.toml").read_text())
     for k in ("tls_root_ca", "tls_certificate", "tls_private_key", "dictionary_file"):
