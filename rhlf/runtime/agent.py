@@ -24,6 +24,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -104,7 +105,8 @@ class RobotAgent:
         self.reason = ""
         self.cycles = 0
         self.events: list[tuple[float, str]] = []
-        self.latencies_s: list[float] = []
+        self.latencies_s: deque[float] = deque(maxlen=100_000)
+        """Wall time (s) from each SIP's arrival to its command written, the latest 100 000 cycles."""
         self._seq = 0
         self._cond = threading.Condition()
         self._cycle_lock = threading.Lock()
