@@ -54,7 +54,7 @@ class VirtualClock:
     def __init__(self, start: float = 0.0, real_timeout: float = 60.0) -> None:
         self._t = float(start)
         self._cond = threading.Condition()
-        self._waiters: list[threading.Condition] = []
+        self._waiters: list[tuple[threading.Condition, float]] = []  # (condition, virtual deadline)
         self.real_timeout = real_timeout
 
     def now(self) -> float:
@@ -67,7 +67,8 @@ class VirtualClock:
         with self._cond:
             self._t += seconds
             self._cond.notify_all()
-            waiters = list(self._waiters)
+            # only waiters whose deadline has come: any other wake-up of a waiter is a real notify
+            waiters = [cond for cond, deadline in self._waiters if deadline <= self._t]
         for cond in waiters:
             with cond:
                 cond.notify_all()
@@ -89,16 +90,18 @@ class VirtualClock:
         Returns False on timeout. Real time is bounded by ``real_timeout`` as for :meth:`sleep`.
         """
         deadline = self._t + max(0.0, timeout)
-        self._waiters.append(condition)
+        entry = (condition, deadline)
+        with self._cond:
+            self._waiters.append(entry)
         try:
             give_up = time.monotonic() + self.real_timeout
             while self._t < deadline:
                 left = give_up - time.monotonic()
                 if left <= 0:
                     return False
-                before = self._t
-                if condition.wait(min(left, 0.5)) and self._t == before:
-                    return True
+                if condition.wait(min(left, 0.5)) and self._t < deadline:
+                    return True  # notified before the deadline (even if time moved meanwhile)
             return False
         finally:
-            self._waiters.remove(condition)
+            with self._cond:
+                self._waiters.remove(entry)

@@ -188,3 +188,51 @@ def test_loop_is_not_a_robot():
     opts = HandshakeOptions(sync_timeout=0.1, max_sync_timeouts=2, first_sip_timeout=0.2, config_timeout=0.2)
     with pytest.raises(HandshakeError):
         Robot.connect("loop://", handshake=opts, handle_signals=False)
+
+
+def test_virtual_clock_wait_sees_a_notify_while_time_moves():
+    """Regression (aria_link.clock): a notify that arrived while virtual time was advancing was lost,
+    so wait_for_sip on a running virtual clock could return up to its whole timeout late."""
+    import threading
+    import time
+
+    from aria_link.clock import VirtualClock
+
+    clock = VirtualClock()
+    cond = threading.Condition()
+    stop = threading.Event()
+
+    notify_at = threading.Event()
+
+    def advance():
+        while not stop.is_set():
+            clock.advance(0.001)
+            if notify_at.is_set():  # a notify right behind an advance: the waiter wakes once for both
+                notify_at.clear()
+                with cond:
+                    cond.notify_all()
+            time.sleep(0.0005)
+
+    t = threading.Thread(target=advance, daemon=True)
+    t.start()
+    try:
+        results = []
+
+        def waiter():
+            with cond:
+                start = time.monotonic()
+                results.append((clock.wait(cond, 30.0), time.monotonic() - start))
+
+        w = threading.Thread(target=waiter)
+        w.start()
+        time.sleep(0.05)
+        notify_at.set()
+        w.join(10)
+        notified, took = results[0]
+        assert notified and took < 2.0
+        with cond:
+            t0 = clock.now()
+            assert clock.wait(cond, 0.05) is False and clock.now() >= t0 + 0.05  # a timeout is still one
+    finally:
+        stop.set()
+        t.join(2)
