@@ -521,8 +521,8 @@ def test_step_cycle_waits_for_a_named_command_despite_heartbeats():
             emu.wait_packets("VEL", since=mark, timeout=0.05)
         c.send(C.VEL, 0)
         emu.wait_packets({"named": "VEL"}, since=mark, timeout=0.05)
-        with pytest.raises(TimeoutError):
-            emu.step_cycle(expect="VEL", timeout=0.05)  # the VEL before the mark does not count
+        cycle = emu.step_cycle(expect="VEL", timeout=0.05)  # the VEL before the mark does not count
+        assert not cycle.complete and "VEL" in cycle.missing["named"]
         c.close()
 
 
@@ -539,8 +539,8 @@ def test_step_cycle_gives_one_sip_per_robot_and_waits_for_replies():
                 assert len(c.sips()) == 1
                 c.send(C.PULSE)
             emu.wait_packets(1, since=mark, timeout=1.0)
-        with pytest.raises(TimeoutError):
-            emu.step_cycle(expect=1, timeout=0.05)  # nobody replies this time
+        cycle = emu.step_cycle(expect=1, timeout=0.05)  # nobody replies this time: reported, not raised
+        assert not cycle.complete and set(cycle.missing) == set(emu.urls)
         for c in clients:
             c.close()
 

@@ -37,13 +37,13 @@ from .faults import DirectionFaults, FaultSpec, FaultSpecError, Schedule  # noqa
 from .firmware import Firmware, FirmwareSettings, FirmwareStats, ReceivedCommand  # noqa: E402
 from .motion import DiffDrive, MotionLimits, MotionNoise  # noqa: E402
 from .pty_endpoint import PtyEndpoint  # noqa: E402
-from .runner import ENDPOINT_KINDS, Emulator, RobotSpec  # noqa: E402
+from .runner import ENDPOINT_KINDS, AdvancingCalls, CycleResult, Emulator, RobotSpec  # noqa: E402
 from .tcp_endpoint import DEFAULT_PORT, TcpEndpoint  # noqa: E402
 from .walls import Segment, Walls, rectangle  # noqa: E402
 from .world import EmulatedRobot, World  # noqa: E402
 
 __all__ = [
-    "Channel", "ChannelStats", "DEFAULT_PORT", "DiffDrive", "DirectionFaults", "ENDPOINT_KINDS", "EmulatedRobot",
+    "AdvancingCalls", "Channel", "ChannelStats", "CycleResult", "DEFAULT_PORT", "DiffDrive", "DirectionFaults", "ENDPOINT_KINDS", "EmulatedRobot",
     "Emulator", "Endpoint", "FaultSpec", "FaultSpecError", "Firmware", "FirmwareSettings", "FirmwareStats",
     "InProcessEndpoint", "MotionLimits", "MotionNoise", "PtyEndpoint", "ReceivedCommand", "RobotSpec", "Schedule",
     "Segment", "TcpEndpoint", "Walls", "World", "rectangle", "registered_names",

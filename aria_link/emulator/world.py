@@ -82,6 +82,40 @@ class EmulatedRobot:
         return self.firmware.stats.packets
 
     @property
+    def true_velocity(self) -> tuple[float, float]:
+        """What the robot really does: (v m/s forward, w rad/s counter-clockwise), the motion model's servo
+        velocities (the wheels' common and differential speed, before wheel slip; (0, 0) when it stands)."""
+        b = self.body
+        return (b.v, b.w)
+
+    @property
+    def next_sip_s(self) -> float:
+        """When (s, the world's clock) this robot sends its next SIP; inf while it is not streaming (closed).
+
+        SIPs are on a fixed grid of the SIP cycle counted from power-on, so the value only moves forward.
+        """
+        return self.firmware.next_sip_s
+
+    @property
+    def plugged(self) -> bool:
+        """False while the robot's cable is pulled (:meth:`unplug`, or an ``unplug=`` fault): nothing passes."""
+        return self.channel.plugged
+
+    @property
+    def bytes_from_client(self) -> int:
+        """Bytes received from the client since power-on, as they reached the firmware (after the link's faults:
+        dropped bytes are not counted, corrupted ones are; bytes written while unplugged are lost, not counted).
+        A wait in bytes rather than packets sees a client's reply even when faults make it an invalid packet."""
+        return self.channel.stats.bytes_up
+
+    @property
+    def bytes_to_client(self) -> int:
+        """Bytes handed to the client's side of the link since power-on (after the link's faults; bytes sent
+        while nobody listened or the cable was pulled are not counted). A client that has read this many bytes
+        has seen everything the robot sent."""
+        return self.channel.stats.bytes_down
+
+    @property
     def url(self) -> str:
         """What a client passes to ``serial.serial_for_url`` to reach this robot."""
         if self.endpoint is None:
