@@ -145,39 +145,27 @@ class EmulatedTeam:
 
     def _connect(self) -> None:
         """Open every robot's client while the virtual clock moves (the handshake needs the robot's replies)."""
-        errors: dict[str, BaseException] = {}
-        urls = self.emulator.urls
-
-        def connect(name: str) -> None:
-            try:
-                self.robots[name] = Robot.connect(urls[name], clock=self.clock, name=name, handle_signals=False,
-                                                  profile=self.settings.profiles.get(name))
-            except BaseException as exc:  # noqa: BLE001 - reported below
-                errors[name] = exc
-
-        threads = [threading.Thread(target=connect, args=(n,), daemon=True) for n in urls]
-        for th in threads:
-            th.start()
-        deadline = time.monotonic() + 30.0
-        while any(th.is_alive() for th in threads):
-            if time.monotonic() > deadline:
-                raise TimeoutError("emulated robots did not finish the handshake within 30 s")
-            self.emulator.advance(0.01)
-            for th in threads:
-                th.join(0.0005)
-        if errors:
+        emu = self.emulator
+        urls = emu.urls
+        done = emu.call_advancing({name: (lambda u=url, n=name: Robot.connect(
+            u, clock=self.clock, name=n, handle_signals=False, profile=self.settings.profiles.get(n)))
+            for name, url in urls.items()}, step_s=0.01, timeout_s=30.0)
+        self.robots.update(done.results)
+        if done.unfinished:
+            raise TimeoutError("emulated robots did not finish the handshake within 30 s")
+        if done.errors:
             self.close()
-            name, exc = next(iter(errors.items()))
+            name, exc = next(iter(done.errors.items()))
             raise RuntimeError(f"could not connect to emulated robot {name}: {exc}") from exc
         # The handshakes end at thread-timing-dependent virtual times: go on to a fixed instant so that what
         # follows (camera frames, start, control) does not depend on them.
         settle = max(SETTLE_S, math.ceil(self.clock.now() + 0.5))
         while self.clock.now() < settle - 1e-9:
             before = {n: r.stats.sips for n, r in self.robots.items()}
-            self.emulator.advance(min(self._to_next_sip(), settle - self.clock.now()))
+            emu.advance_to_next_sip(until=settle)
             deadline = time.monotonic() + 2.0
             for n, r in self.robots.items():
-                while r.stats.sips == before[n] and r.stats.bytes_in < self.emulator[n].channel.stats.bytes_down \
+                while r.stats.sips == before[n] and r.stats.bytes_in < emu[n].bytes_to_client \
                         and time.monotonic() < deadline:
                     time.sleep(0.0002)
         s = self.settings
@@ -199,22 +187,14 @@ class EmulatedTeam:
         st = self.robots[name].stats
         return st.bytes_in >= expected_bytes and st.sips == sips_before
 
-    def _to_next_sip(self) -> float:
-        """Time (s) from now to the next SIP of the robots (one cycle if none is streaming), so that every
-        advance ends exactly on a SIP instant and the clients read their SIPs at that very time."""
-        now = self.clock.now()
-        due = min((r.firmware.next_sip_s for r in self.emulator.robots), default=math.inf)
-        dt = due - now
-        return dt if math.isfinite(dt) and dt > 1e-9 else self.emulator.cycle_s
-
     def step(self) -> float:
         """One lock-step SIP cycle; returns the team time after it (s)."""
         self.server.step()
         marks = {n: a.cycles for n, a in self.agents.items()}
         sips = {n: r.stats.sips for n, r in self.robots.items()}
-        t = self.emulator.advance(self._to_next_sip())
-        waiting = {n for n, a in self.agents.items() if not a.closed and self.emulator[n].channel.plugged}
-        expected = {n: self.emulator[n].channel.stats.bytes_down for n in waiting}
+        t = self.emulator.advance_to_next_sip()   # ends exactly on a SIP instant: clients read it at that time
+        waiting = {n for n, a in self.agents.items() if not a.closed and self.emulator[n].plugged}
+        expected = {n: self.emulator[n].bytes_to_client for n in waiting}
         deadline = time.monotonic() + 5.0
         lost_since: dict[str, float] = {}
         marks_lost: set[str] = set()
@@ -300,8 +280,13 @@ class EmulatedTeam:
 
 def unplug(team: EmulatedTeam, robot: str) -> None:
     """Fault for tests and demos: pull robot's serial cable (the emulated port disappears)."""
-    with team.emulator.world.lock:
-        team.emulator[robot].channel.unplug()
+    team.emulator.unplug(robot)
 
 
-__all__ = ["CameraSettings", "EmulatedTeam", "RunOutcome", "TeamSettings", "unplug"]
+def replug(team: EmulatedTeam, robot: str) -> None:
+    """Plug robot's serial cable back in (its client reconnects by itself; the robot stays stopped until the
+    server's ``resume``)."""
+    team.emulator.replug(robot)
+
+
+__all__ = ["CameraSettings", "EmulatedTeam", "RunOutcome", "TeamSettings", "replug", "unplug"]
