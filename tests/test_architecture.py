@@ -1,0 +1,76 @@
+"""The layers of the house: each part imports only what lies below it (see the README's layout).
+
+Read from the source with ``ast`` (relative imports resolved), so a forbidden import fails here even if
+no test happens to execute the line that makes it.
+"""
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[0] == "tools":
+        parts[0] = "aria_tools"
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports_of(path: Path) -> set[str]:
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            found.add(target)
+            found.update(f"{target}.{alias.name}" for alias in node.names)
+    return found
+
+
+def sources(folder: str) -> list[Path]:
+    base = ROOT / folder
+    return sorted(base.rglob("*.py")) if base.is_dir() else [base]
+
+
+# (sources, forbidden import prefixes, why)
+RULES = [
+    ("aria_link/protocol", ["aria_link.link", "aria_link.client", "aria_link.emulator", "serial", "socket",
+                            "threading", "rhlf", "aria_tools"], "the codec is pure bytes, no I/O"),
+    ("aria_link/profiles", ["aria_link.protocol", "aria_link.link", "aria_link.client", "aria_link.emulator",
+                            "serial", "rhlf"], "profiles are numbers"),
+    ("aria_link/clock.py", ["aria_link.link", "aria_link.client", "aria_link.emulator", "rhlf"], "clock is shared"),
+    ("aria_link/link.py", ["aria_link.client", "aria_link.emulator", "rhlf"], "the link knows ports only"),
+    ("aria_link/client", ["aria_link.emulator", "rhlf", "aria_tools"], "the client never imports the emulator"),
+    ("aria_link/emulator", ["aria_link.client", "rhlf", "aria_tools"], "the emulator never imports the client"),
+]
+RHLF_MATH = [p for p in sources("rhlf") if "runtime" not in p.relative_to(ROOT).parts]
+CASES = [(p, forbidden, why) for folder, forbidden, why in RULES for p in sources(folder)]
+CASES += [(p, ["aria_link", "serial", "socket", "aria_tools"], "rhlf's math knows nothing of aria_link")
+          for p in RHLF_MATH]
+CASES += [(p, ["aria_tools"], "nothing imports the tools") for p in sources("aria_link") + sources("rhlf")]
+
+
+@pytest.mark.parametrize("path, forbidden, why", CASES, ids=lambda v: str(v.relative_to(ROOT)) if isinstance(v, Path) else None)
+def test_layering(path, forbidden, why):
+    bad = sorted(i for i in imports_of(path) for f in forbidden if i == f or i.startswith(f + "."))
+    assert not bad, f"{path.relative_to(ROOT)} imports {bad}: {why}"
+
+
+def test_the_rules_see_every_layer():
+    assert len(RHLF_MATH) > 5 and any("estimation" in p.name for p in RHLF_MATH)
+    assert all(sources(folder) for folder, _, _ in RULES)
+    # and the checker itself resolves relative imports
+    assert "aria_link.protocol.framing" in imports_of(ROOT / "aria_link/protocol/commands.py")
