@@ -33,7 +33,8 @@ import numpy as np
 from scipy import optimize
 
 from .control import Gains, Limits, P3DX_LIMITS, lyapunov
-from .predict import SampledCost, noise_covariance, paper_costs, sampled_costs
+from .predict import (PaperPredictor, SampledCost, SampledPredictor, noise_covariance, paper_costs,
+                      sampled_costs)
 
 #: The paper's constant gains (Figs. 9–10).
 PAPER_CONSTANT = Gains(0.1, 0.3)
@@ -116,10 +117,18 @@ class PaperGains:
         kx, kt = np.meshgrid(np.linspace(*self.kx_bounds, self.n_kx), np.linspace(*self.ktheta_bounds, self.n_ktheta))
         self._kx = np.concatenate([kx.ravel(), [g.k_x for g in self.include]])
         self._kt = np.concatenate([kt.ravel(), [g.k_theta for g in self.include]])
+        self._predictors: dict = {}
 
     def costs(self, ctx: GainContext) -> np.ndarray:
-        """Predicted cost of every candidate."""
-        return paper_costs(ctx.e, ctx.v_d, ctx.w_d, self._kx, self._kt, horizon_s=self.horizon_s, dt=ctx.dt, q=self.q)
+        """Predicted cost of every candidate (:func:`rhlf.predict.paper_costs`, through a kept predictor)."""
+        key = (ctx.dt, self.horizon_s, self.q)
+        pred = self._predictors.get(key)
+        if pred is None:
+            if len(self._predictors) > 8:
+                self._predictors.clear()
+            pred = self._predictors[key] = PaperPredictor(self._kx, self._kt, horizon_s=self.horizon_s, dt=ctx.dt,
+                                                          q=self.q)
+        return pred.costs(ctx.e, ctx.v_d, ctx.w_d)
 
     def select(self, ctx: GainContext) -> GainDecision:
         t0 = time.perf_counter()
@@ -196,6 +205,12 @@ class FastGains:
         self._grid = np.array(list(itertools.product(self.kx_values, self.ky_values, third)), float).T
         self._candidate_ky = self._grid[1]
         self._noise_cache: dict[tuple[float, float], np.ndarray] = {}
+        # kept between decisions (speed only): predictors with their buffers, the times of the periods, the
+        # noise ball of the Lyapunov rule and the weighted noise costs
+        self._predictors: dict = {}
+        self._tau: dict = {}
+        self._ball: tuple | None = None
+        self._noise_weighted: dict = {}
 
     def candidates(self, v_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (k_x, k_y, k_θ) arrays at desired speed v_d (m/s).
@@ -223,11 +238,20 @@ class FastGains:
     def desired_sequence(self, ctx: GainContext) -> tuple[np.ndarray, np.ndarray]:
         """Predicted v_d, ω_d per period over the horizon (m/s, rad/s), extrapolated from their rates."""
         n = self.horizon_steps(ctx.dt)
-        tau = (np.arange(n) + 0.5) * self.pred_dt(ctx.dt)
         if not self.predict_leader:
             return np.full(n, ctx.v_d), np.full(n, ctx.w_d)
+        pdt = self.pred_dt(ctx.dt)
+        tau = self._tau.get((n, pdt))
+        if tau is None:
+            tau = self._tau[(n, pdt)] = (np.arange(n) + 0.5) * pdt
         vmax = self.limits.v_max
-        return np.clip(ctx.v_d + ctx.vd_rate * tau, -vmax, vmax), ctx.w_d + ctx.wd_rate * tau
+        vd = ctx.vd_rate * tau
+        vd += ctx.v_d
+        np.maximum(vd, -vmax, out=vd)                    # = np.clip, without its Python wrapper
+        np.minimum(vd, vmax, out=vd)
+        wd = ctx.wd_rate * tau
+        wd += ctx.w_d
+        return vd, wd
 
     def admissible(self, ctx: GainContext) -> np.ndarray:
         """Mask of candidates allowed by the Lyapunov rule (all, after a relation change).
@@ -239,28 +263,54 @@ class FastGains:
         switched closed loop never exceeds its value at the start of the relation. With ``error_noise`` set the
         bound grows by the V of a noise-sized error: inside that ball only boundedness can be claimed anyway.
         """
+        mask = self._admissible(ctx)
+        return np.ones(self._candidate_ky.shape, bool) if mask is None else mask
+
+    def _admissible(self, ctx: GainContext) -> np.ndarray | None:
+        """:meth:`admissible`, with None for "all"."""
         ky = self._candidate_ky
         if self._ky is None or ctx.relation_changed or not self.lyapunov_rule:
-            return np.ones(ky.shape, bool)
+            return None
         sq = 0.5 * (ctx.e[0] ** 2 + ctx.e[1] ** 2)
         bound = max(sq + 0.5 * ctx.e[2] ** 2 / self._ky, self._v_ref)
-        se, st = self.error_noise
-        ball = se * se + 0.5 * st * st / ky          # V of a noise-sized error: inside it only boundedness counts
+        if self._ball is None or self._ball[0] != self.error_noise:
+            se, st = self.error_noise
+            self._ball = (self.error_noise, se * se + 0.5 * st * st / ky)
+        ball = self._ball[1]                          # V of a noise-sized error: inside it only boundedness counts
         return (ky == self._ky) | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound + ball)
+
+    def _predictor(self, dt: float, n: int) -> SampledPredictor:
+        """The kept predictor for prediction step dt (s) and n periods."""
+        key = (dt, n, self.limits, self.weights)
+        pred = self._predictors.get(key)
+        if pred is None:
+            if len(self._predictors) > 8:
+                self._predictors.clear()
+            kx, ky, kt = self._grid
+            pred = self._predictors[key] = SampledPredictor(kx, ky, kt, n, dt=dt, limits=self.limits,
+                                                            weights=self.weights)
+        return pred
 
     def costs(self, ctx: GainContext) -> np.ndarray:
         """Predicted cost of every candidate (inf where not admissible)."""
         inc = None
-        if ctx.path is not None and len(ctx.path[0]) == self.horizon_steps(ctx.dt):
+        n = self.horizon_steps(ctx.dt)
+        if ctx.path is not None and len(ctx.path[0]) == n:
             vd, wd, inc = ctx.path
         else:
             vd, wd = self.desired_sequence(ctx)
         kx, ky, kt = self.candidates(ctx.v_d)
-        j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=self.pred_dt(ctx.dt), limits=self.limits, v_prev=ctx.v_prev,
-                          w_prev=ctx.w_prev, weights=self.weights, increments=inc)
+        dt = self.pred_dt(ctx.dt)
+        if len(vd) == n and len(wd) == n and (inc is None or len(inc) == n):
+            j = self._predictor(dt, n).costs(ctx.e, vd, wd, v_prev=ctx.v_prev, w_prev=ctx.w_prev, increments=inc,
+                                             k_theta=None if self.zeta_values is None else kt)
+        else:
+            j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=dt, limits=self.limits, v_prev=ctx.v_prev,
+                              w_prev=ctx.w_prev, weights=self.weights, increments=inc)
         if self.error_noise != (0.0, 0.0):
             j = j + self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt)
-        return np.where(self.admissible(ctx), j, np.inf)
+        mask = self._admissible(ctx)
+        return j if mask is None else np.where(mask, j, np.inf)
 
     def noise_cost(self, kx: np.ndarray, ky: np.ndarray, kt: np.ndarray, v_d: float, dt: float) -> np.ndarray:
         """Expected extra cost of each candidate from noise in the measured error (``error_noise``: σ m, σ rad).
@@ -278,8 +328,16 @@ class FastGains:
             if self.zeta_values is None:
                 if len(self._noise_cache) > 256:
                     self._noise_cache.clear()
+                    self._noise_weighted.clear()
                 self._noise_cache[key] = cov
-        return cov @ np.asarray(self.noise_weights)
+        else:                                         # the same product as last time, if kept
+            hit = self._noise_weighted.get(key)
+            if hit is not None and hit[0] is cov and hit[1] == self.noise_weights:
+                return hit[2]
+        out = cov @ np.asarray(self.noise_weights)
+        if self.zeta_values is None:
+            self._noise_weighted[key] = (cov, self.noise_weights, out)
+        return out
 
     def select(self, ctx: GainContext) -> GainDecision:
         t0 = time.perf_counter()

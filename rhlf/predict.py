@@ -11,9 +11,13 @@ cost of a decision is a fixed number of numpy operations whatever the number of 
   sample, saturated to the velocity and acceleration limits, held for the period, and both the robot and
   the desired posture move along exact arcs; v_d and ω_d may follow a predicted sequence (leader-motion
   prediction). Weighted running and terminal costs.
+
+A gain policy that decides every sample keeps a :class:`PaperPredictor` or :class:`SampledPredictor` (the
+same predictions, with the per-candidate constants and work buffers made once; see the note on speed below).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +30,119 @@ def _sinc(x: np.ndarray) -> np.ndarray:
     return np.divide(np.sin(x), x, out=np.ones_like(x), where=x != 0.0)
 
 
+try:                                    # the clip ufunc itself: np.clip's Python wrapper costs more than the work
+    from numpy._core.umath import clip as _clip
+except ImportError:                     # pragma: no cover - numpy < 2
+    try:
+        from numpy.core.umath import clip as _clip
+    except ImportError:
+        def _clip(x, lo, hi, out):
+            np.maximum(x, lo, out=out)
+            return np.minimum(out, hi, out=out)
+
+# Speed (both predictors). A decision is a fixed sequence of numpy calls on arrays of a few hundred elements, so
+# its time is the number of calls times their overhead (0.3-0.6 us each), not arithmetic. The predictor classes
+# below therefore keep everything that depends only on the candidates (gain products, limits, buffers, views)
+# between decisions, write every result into preallocated buffers, store the trajectory in history arrays so
+# the running cost is summed once at the end, and take sin(x)/x as a plain division: 0/0 only arises where an
+# angle is exactly zero, and then the NaN reaches the cost and the whole prediction is recomputed with the
+# exact limit (rare: the first sample of a straight start, a turn rate clipped to exactly zero).
+
+
+class PaperPredictor:
+    """:func:`paper_costs` for one candidate set, horizon, step and weights, kept between decisions.
+
+    The constants of eq. (8) per candidate and the work buffers are made once; :meth:`costs` then gives the
+    same numbers as :func:`paper_costs` (the same operations in the same order). One instance per user:
+    its buffers make it unsafe to share between threads.
+    """
+
+    def __init__(self, k_x: np.ndarray, k_theta: np.ndarray, *, horizon_s: float = 1.0, dt: float = 0.1,
+                 q=(0.01, 0.01, 0.01)) -> None:
+        kx, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_theta, float))
+        self.shape = kx.shape
+        kx, kt = np.array(kx, float).ravel(), np.array(kt, float).ravel()
+        n = kx.size
+        self.dt = dt
+        self.steps = int(round(horizon_s / dt))
+        self.q = tuple(qi * dt for qi in q)
+        self._decay_x, self._decay_t, self._hkt = 1.0 - dt * kx, 1.0 - dt * kt, dt * kt
+        self._m = m = max(self.steps - 1, 0)              # Euler steps after the first, common one
+        self._hist = np.empty((m + 1, 3, n))              # error after steps 1 .. m + 1
+        self._rows = [tuple(h) for h in self._hist]
+        self._buf = tuple(np.empty(n) for _ in range(8))
+        self._mask = np.empty(n, bool)
+
+    def costs(self, e0, v_d: float, w_d: float) -> np.ndarray:
+        """Predicted cost of every candidate from error e0 (m, m, rad) with v_d, ω_d (m/s, rad/s) held."""
+        with np.errstate(invalid="ignore"):
+            j = self._costs(e0, v_d, w_d, False)
+        if np.isnan(np.add.reduce(j)):                    # an exactly zero e_θ: redo with sinc(0) = 1
+            j = self._costs(e0, v_d, w_d, True)
+        return j.reshape(self.shape)
+
+    def _costs(self, e0, v_d, w_d, exact_sinc: bool) -> np.ndarray:
+        multiply, add, subtract, sin, divide = np.multiply, np.add, np.subtract, np.sin, np.divide
+        dt = self.dt
+        e0x, e0y, e0t = float(e0[0]), float(e0[1]), float(e0[2])
+        qx, qy, qt = self.q
+        cost0 = qx * e0x * e0x + qy * e0y * e0y + qt * e0t * e0t      # same for every candidate
+        hvd, hwd = dt * v_d, dt * w_d
+        decay_x, decay_t, hkt = self._decay_x, self._decay_t, self._hkt
+        s, se, corr, hw, tmp, hvdv, hwdv, ones = self._buf
+        hvdv.fill(hvd)
+        hwdv.fill(hwd)
+        # first Euler step from the common initial error: scalar sin and sinc
+        s0 = np.sin(e0t)
+        corr0 = hvd * e0y * (s0 / e0t if e0t != 0.0 else 1.0)
+        ex, ey, eth = self._rows[0]
+        multiply(hkt, e0t, out=hw)
+        add(hw, hwd, out=hw)
+        add(hw, corr0, out=hw)
+        multiply(decay_x, e0x, out=ex)
+        multiply(hw, e0y, out=tmp)
+        add(ex, tmp, out=ex)
+        multiply(hw, e0x, out=tmp)
+        subtract(e0y + hvd * s0, tmp, out=ey)
+        multiply(decay_t, e0t, out=eth)
+        subtract(eth, corr0, out=eth)
+        for nx, ny, nt in self._rows[1:]:
+            sin(eth, out=s)
+            if exact_sinc:
+                np.not_equal(eth, 0.0, out=self._mask)
+                ones.fill(1.0)
+                divide(s, eth, out=ones, where=self._mask)
+                multiply(ey, hvdv, out=corr)
+                multiply(corr, ones, out=corr)                 # h·v_d·e_y·sinc(e_θ)
+            else:
+                divide(s, eth, out=se)
+                multiply(ey, hvdv, out=corr)
+                multiply(corr, se, out=corr)
+            multiply(hkt, eth, out=hw)
+            add(hw, corr, out=hw)
+            add(hw, hwdv, out=hw)                              # h·ω
+            multiply(ex, decay_x, out=nx)
+            multiply(ey, hw, out=tmp)
+            add(nx, tmp, out=nx)
+            multiply(s, hvdv, out=tmp)
+            add(ey, tmp, out=ny)
+            multiply(ex, hw, out=tmp)
+            subtract(ny, tmp, out=ny)
+            multiply(eth, decay_t, out=nt)
+            subtract(nt, corr, out=nt)
+            ex, ey, eth = nx, ny, nt
+        run = self._hist[:self._m]
+        sx, sy, st = np.add.reduce(run * run, axis=0)      # Σ e² over the steps, in order
+        j = cost0 + qx * sx
+        j += qy * sy
+        j += qt * st
+        term = ex * ex
+        term += ey * ey
+        term += eth * eth
+        j += 0.5 * term
+        return j
+
+
 def paper_costs(e0, v_d: float, w_d: float, k_x: np.ndarray, k_theta: np.ndarray, *, horizon_s: float = 1.0,
                 dt: float = 0.1, q=(0.01, 0.01, 0.01)) -> np.ndarray:
     """Predicted cost of eqs. (13)–(15) for candidate gains (arrays of one shape) along eq. (8).
@@ -33,34 +150,10 @@ def paper_costs(e0, v_d: float, w_d: float, k_x: np.ndarray, k_theta: np.ndarray
     :param e0: current error (m, m, rad).
     :param v_d, w_d: desired velocities (m/s, rad/s), held over the horizon.
     :param horizon_s: T (s); ``dt``: Euler step (s); ``q``: running weights (q_x, q_y, q_θ).
+
+    Repeated decisions over one candidate set are cheaper through a kept :class:`PaperPredictor`.
     """
-    steps = int(round(horizon_s / dt))
-    shape = np.broadcast(k_x, k_theta).shape
-    e0x, e0y, e0t = float(e0[0]), float(e0[1]), float(e0[2])
-    qx, qy, qt = (qi * dt for qi in q)
-    cost0 = qx * e0x * e0x + qy * e0y * e0y + qt * e0t * e0t      # same for every candidate
-    hvd, hwd = dt * v_d, dt * w_d
-    decay_x, decay_t = 1.0 - dt * np.asarray(k_x, float), 1.0 - dt * np.asarray(k_theta, float)
-    hkt = dt * np.asarray(k_theta, float)
-    # first Euler step from the common initial error: scalar sin and sinc
-    s0 = np.sin(e0t)
-    corr = hvd * e0y * (s0 / e0t if e0t != 0.0 else 1.0)
-    hw = hwd + hkt * e0t + corr
-    ex, ey, eth = e0x * decay_x + e0y * hw, (e0y + hvd * s0) - e0x * hw, e0t * decay_t - corr
-    ex, ey, eth = (np.broadcast_to(a, shape) for a in (ex, ey, eth))
-    sx = np.zeros(shape)
-    sy = np.zeros(shape)
-    st = np.zeros(shape)
-    for _ in range(steps - 1):
-        sx += ex * ex
-        sy += ey * ey
-        st += eth * eth
-        s = np.sin(eth)
-        corr = (hvd * ey) * np.divide(s, eth, out=np.ones(shape), where=eth != 0.0)   # h·v_d·e_y·sinc(e_θ)
-        hw = hkt * eth + corr
-        hw += hwd                                                                   # h·ω
-        ex, ey, eth = ex * decay_x + ey * hw, ey + hvd * s - ex * hw, eth * decay_t - corr
-    return cost0 + qx * sx + qy * sy + qt * st + 0.5 * (ex * ex + ey * ey + eth * eth)
+    return PaperPredictor(k_x, k_theta, horizon_s=horizon_s, dt=dt, q=q).costs(e0, v_d, w_d)
 
 
 @dataclass(frozen=True)
@@ -93,6 +186,247 @@ def cost_to_go(ex, ey, eth, k_x, k_y, k_theta, v_d: float, q=(1.0, 1.0, 1.0), vd
     return qx * ex * ex / (2.0 * k_x) + p * ey * ey + 2.0 * r * ey * eth + s * eth * eth
 
 
+
+class SampledPredictor:
+    """:func:`sampled_costs` for one candidate set, horizon length, step, limits and weights, kept between decisions.
+
+    Everything that depends only on the candidates (gains, limits, step) and the work buffers are made once.
+    The position error (e_x, e_y) is carried as one complex number z per candidate, so the desired posture's
+    motion, the robot's chord and the rotation of the frame are three complex products instead of a dozen real
+    operations: with u = e^{i e_θ} and w = e^{−ih} (h = ω·dt/2), z' = w·(w·(z + u·a_d) − chord). This
+    reassociates a few sums, so results agree with the real-arithmetic form to rounding (about 1e-13 relative
+    where the loop is stable); everything else is computed in the same order as written there.
+    One instance per user: its buffers make it unsafe to share between threads.
+    """
+
+    def __init__(self, k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, n_steps: int, *, dt: float = 0.1,
+                 limits: Limits | None = None, weights: SampledCost = SampledCost()) -> None:
+        kx, ky, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_y, float), np.asarray(k_theta, float))
+        self.shape = kx.shape
+        self._kx, self._ky, self._kt = (np.array(a, float).ravel() for a in (kx, ky, kt))
+        n, c = int(n_steps), self._kx.size
+        self.n_steps, self.dt, self.limits, self.weights = n, dt, limits, weights
+        self._zh = np.empty((n + 1, c), complex)          # e_x + i e_y at the start of each period and at the end
+        self._th = np.empty((n + 1, c))                   # e_θ likewise
+        self._u, self._w, self._y = (np.empty(c, complex) for _ in range(3))
+        self._buf = tuple(np.empty(c) for _ in range(8))
+        self._mask = np.empty(c, bool)
+        self._vw = (np.empty((2, c)), np.empty((2, c)))   # (v, ω) of this period and of the one before
+        self._vwrows = tuple((b, b[0], b[1]) for b in self._vw)
+        self._lo, self._hi, self._h2 = np.empty((2, c)), np.empty((2, c)), np.empty((2, c))
+        self._ht = np.empty((2, c))
+        self._ht[0], self._ht[1] = dt, -0.5 * dt          # (v, ω)·_ht = (v·dt, −h)
+        if limits is not None:
+            self._dv = np.empty((2, c))
+            self._dv[0], self._dv[1] = limits.a_max * dt, limits.alpha_max * dt
+            self._lim = np.empty((2, c))
+            self._lim[0], self._lim[1] = limits.v_max, limits.w_max
+            self._nlim = -self._lim
+        # per period, for every candidate: k_y·v_d; v_d, ω_d, Δθ_d; a_d (the desired posture's motion)
+        self._kyv = np.empty((n, c))
+        self._rtab, self._rsrc = np.empty((3, n, c)), np.empty((3, n, 1))
+        self._ad, self._adsrc = np.empty((n, c), complex), np.empty((n, 1), complex)
+        zh, th = self._zh, self._th
+        vd, wd, dth = self._rtab
+        self._steps = [(zh[k], zh[k].real, zh[k].imag, th[k], zh[k + 1], th[k + 1],
+                        self._kyv[k], vd[k], wd[k], dth[k], self._ad[k]) for k in range(n)]
+        # the running and terminal weights of every period, on (e_x, e_y) pairs and on e_θ
+        self._q = tuple(qi * dt for qi in weights.q)
+        self._wxy = np.empty((n + 1, c, 2))
+        self._wxy[:n] = self._q[:2]
+        self._wxy[n] = weights.p[:2]
+        self._wth = np.empty((n + 1, c))
+        self._wth[:n] = self._q[2]
+        self._wth[n] = weights.p[2]
+        self._safe = 0
+        self._sinc0 = 1.0
+
+    def costs(self, e0, vd_seq: np.ndarray, wd_seq: np.ndarray, *, v_prev: float = 0.0, w_prev: float = 0.0,
+              increments: np.ndarray | None = None, k_theta: np.ndarray | None = None,
+              vd_last: float | None = None) -> np.ndarray:
+        """Predicted cost of every candidate (see :func:`sampled_costs` for the arguments).
+
+        ``vd_seq``, ``wd_seq`` (and ``increments``) have ``n_steps`` entries; ``k_theta`` (optional) replaces
+        the candidates' k_θ; ``vd_last``: v_d for the cost-to-go (default: the last of ``vd_seq``).
+        """
+        vd_seq, wd_seq = np.asarray(vd_seq, float), np.asarray(wd_seq, float)
+        n, dt = self.n_steps, self.dt
+        if len(vd_seq) != n or len(wd_seq) != n or (increments is not None and len(increments) != n):
+            raise ValueError(f"this predictor covers {n} periods")
+        if k_theta is not None:
+            np.copyto(self._kt, np.broadcast_to(np.asarray(k_theta, float), self.shape).ravel())
+        np.multiply(vd_seq[:, None], self._ky, self._kyv)
+        rsrc, ad = self._rsrc[..., 0], self._adsrc[:, 0]
+        rsrc[0] = vd_seq
+        rsrc[1] = wd_seq
+        if increments is None:
+            hd = wd_seq * (0.5 * dt)
+            ld = vd_seq * dt * _sinc(hd)
+            np.multiply(ld, np.cos(hd), ad.real)
+            np.multiply(ld, np.sin(hd), ad.imag)
+            np.multiply(wd_seq, dt, rsrc[2])
+        else:
+            inc = np.asarray(increments, float)
+            ad.real = inc[:, 0]
+            ad.imag = inc[:, 1]
+            rsrc[2] = inc[:, 2]
+        self._rtab[...] = self._rsrc                      # one broadcast each over the candidates
+        self._ad[...] = self._adsrc
+        if self.weights.cost_to_go and vd_last is None:
+            vd_last = float(vd_seq[-1])
+        lim = self.limits
+        fast = lim is not None and abs(v_prev) <= lim.v_max and abs(w_prev) <= lim.w_max
+        if fast:
+            # while the acceleration window cannot reach the velocity limits, clipping to them changes nothing
+            dv, dw = lim.a_max * dt, lim.alpha_max * dt
+            room = min((lim.v_max - abs(v_prev)) / dv if dv > 0 else math.inf,
+                       (lim.w_max - abs(w_prev)) / dw if dw > 0 else math.inf)
+            self._safe = min(n, max(int(min(room, n + 1) * (1.0 - 1e-9)) - 1, 0))
+        with np.errstate(invalid="ignore"):
+            j = self._costs(e0, v_prev, w_prev, vd_last, fast, False)
+        if np.isnan(np.add.reduce(j)):                    # an angle exactly 0 after the first period: 0/0 in
+            j = self._costs(e0, v_prev, w_prev, vd_last, False, True)   # sin(x)/x; redo with its limit 1
+        return j.reshape(self.shape)
+
+    def _costs(self, e0, v_prev, w_prev, vd_last, fast: bool, exact_sinc: bool) -> np.ndarray:
+        zh, th = self._zh, self._th
+        e0t = float(e0[2])
+        zh[0].fill(complex(float(e0[0]), float(e0[1])))
+        th[0].fill(e0t)
+        s0 = math.sin(e0t)
+        self._u.fill(complex(math.cos(e0t), s0))           # the common first period: scalar sin, cos and sinc
+        self._sinc0 = s0 / e0t if e0t != 0.0 else 1.0
+        _, vwp_v, vwp_w = self._vwrows[1]
+        vwp_v.fill(float(v_prev))
+        vwp_w.fill(float(w_prev))
+        if fast:
+            self._run_fast()
+        else:
+            self._run(exact_sinc)
+        n = self.n_steps
+        rows = n if self.weights.cost_to_go else n + 1    # the terminal cost is one more weighted row
+        xy = zh[:rows].view(float).reshape(rows, -1, 2)   # (e_x, e_y) pairs
+        run = self._wxy[:rows] * xy
+        run *= xy
+        run = np.add(run[..., 0], run[..., 1])
+        eth = th[:rows]
+        tmp = self._wth[:rows] * eth
+        tmp *= eth
+        run += tmp
+        cost = np.add.reduce(run, axis=0)                  # Σ over the periods, in order
+        if self.weights.cost_to_go:
+            cost += cost_to_go(zh[n].real, zh[n].imag, th[n], self._kx, self._ky, self._kt, vd_last,
+                               self.weights.q, self.weights.vd_floor)
+        return cost
+
+    def _run_fast(self) -> None:
+        """The periods with limits, the previous command inside them, and sinc as a plain division."""
+        multiply, add, subtract, divide, cos, sin, clip = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin, _clip
+        kx, kt, ht, dv, lim, nlim = self._kx, self._kt, self._ht, self._dv, self._lim, self._nlim
+        se, t1, t2, t3, t4, t5, sh, ch = self._buf
+        u, w, y = self._u, self._w, self._y
+        ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
+        h2, lo, hi = self._h2, self._lo, self._hi
+        vdt, mh = h2
+        (vw, vw_v, vw_w), (vwp, vwp_v, vwp_w) = self._vwrows
+        safe = self._safe
+        se.fill(self._sinc0)
+        for k, (z, ex, ey, eth, nz, neth, kyv, vd, wd, dth, ad) in enumerate(self._steps):
+            if k:
+                cos(eth, ur)
+                sin(eth, ui)
+                divide(ui, eth, se)
+            multiply(kyv, ey, t4)
+            multiply(t4, se, t4)                           # k_y v_d e_y sinc(e_θ)
+            multiply(kt, eth, t3)
+            add(wd, t3, t3)
+            add(t3, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
+            multiply(vd, ur, t1)
+            multiply(kx, ex, t2)
+            add(t1, t2, vw_v)                              # v = v_d cos e_θ + k_x e_x
+            subtract(vwp, dv, lo)
+            add(vwp, dv, hi)
+            clip(vw, lo, hi, vw)                           # acceleration window, then the velocity limits
+            if k >= safe:
+                clip(vw, nlim, lim, vw)
+            vw, vw_v, vw_w, vwp, vwp_v, vwp_w = vwp, vwp_v, vwp_w, vw, vw_v, vw_w
+            multiply(vwp, ht, h2)                          # (v·dt, −h)
+            cos(mh, wr)
+            sin(mh, wi)
+            divide(wi, mh, sh)
+            multiply(vdt, sh, ch)                          # chord v·dt·sinc(h)
+            multiply(u, ad, y)
+            add(y, z, y)
+            multiply(y, w, y)
+            subtract(yr, ch, yr)
+            multiply(y, w, nz)                             # z' = w·(w·(z + u·a_d) − chord)
+            add(mh, mh, t5)
+            add(dth, t5, t5)
+            add(eth, t5, neth)                             # e_θ + (Δθ_d − 2h)
+
+    def _run(self, exact_sinc: bool) -> None:
+        """Every other case: no limits, a previous command outside them, or sinc(0) = 1 exactly."""
+        multiply, add, subtract, divide, cos, sin = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin
+        kx, kt, ht = self._kx, self._kt, self._ht
+        se, t1, t2, t3, t4, t5, sh, ch = self._buf
+        mask = self._mask
+        u, w, y = self._u, self._w, self._y
+        ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
+        h2, lo, hi = self._h2, self._lo, self._hi
+        vdt, mh = h2
+        (vw, vw_v, vw_w), (vwp, vwp_v, vwp_w) = self._vwrows
+        sat = self.limits is not None
+        if sat:
+            dv, lim, nlim = self._dv, self._lim, self._nlim
+        se.fill(self._sinc0)
+        for k, (z, ex, ey, eth, nz, neth, kyv, vd, wd, dth, ad) in enumerate(self._steps):
+            if k:
+                cos(eth, ur)
+                sin(eth, ui)
+                if exact_sinc:
+                    np.not_equal(eth, 0.0, mask)
+                    se.fill(1.0)
+                    divide(ui, eth, se, where=mask)
+                else:
+                    divide(ui, eth, se)
+            multiply(kyv, ey, t4)
+            multiply(t4, se, t4)
+            multiply(kt, eth, t3)
+            add(wd, t3, t3)
+            add(t3, t4, vw_w)
+            multiply(vd, ur, t1)
+            multiply(kx, ex, t2)
+            add(t1, t2, vw_v)
+            if sat:                                        # as written in the law: max/min of the bounds
+                subtract(vwp, dv, lo)
+                np.maximum(lo, nlim, out=lo)
+                add(vwp, dv, hi)
+                np.minimum(hi, lim, out=hi)
+                np.maximum(vw, lo, out=vw)
+                np.minimum(vw, hi, out=vw)
+                vw, vw_v, vw_w, vwp, vwp_v, vwp_w = vwp, vwp_v, vwp_w, vw, vw_v, vw_w
+                multiply(vwp, ht, h2)
+            else:
+                multiply(vw, ht, h2)
+            cos(mh, wr)
+            sin(mh, wi)
+            if exact_sinc:
+                np.not_equal(mh, 0.0, mask)
+                sh.fill(1.0)
+                divide(wi, mh, sh, where=mask)
+            else:
+                divide(wi, mh, sh)
+            multiply(vdt, sh, ch)
+            multiply(u, ad, y)
+            add(y, z, y)
+            multiply(y, w, y)
+            subtract(yr, ch, yr)
+            multiply(y, w, nz)
+            add(mh, mh, t5)
+            add(dth, t5, t5)
+            add(eth, t5, neth)
+
+
 def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
                   k_theta: np.ndarray, *, dt: float = 0.1, limits: Limits | None = None, v_prev: float = 0.0,
                   w_prev: float = 0.0, weights: SampledCost = SampledCost(),
@@ -107,45 +441,18 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
     :param increments: optional (N, 3) motion of the desired posture over each period, in its own frame at
         the start of the period (m, m, rad), e.g. from a prediction of the leaders; default: arcs of
         (v_d, ω_d).
+
+    Repeated decisions over one candidate set are cheaper through a kept :class:`SampledPredictor`.
     """
-    shape = np.broadcast(k_x, k_y, k_theta).shape
-    ex = np.full(shape, float(e0[0]))
-    ey = np.full(shape, float(e0[1]))
-    eth = np.full(shape, float(e0[2]))
-    vp = np.full(shape, float(v_prev))
-    wp = np.full(shape, float(w_prev))
-    qx, qy, qt = (qi * dt for qi in weights.q)
-    cost = np.zeros(shape)
-    half = 0.5 * dt
     vd_seq, wd_seq = np.asarray(vd_seq, float), np.asarray(wd_seq, float)
-    if increments is None:
-        hd = wd_seq * half
-        ld = vd_seq * dt * _sinc(hd)
-        increments = np.column_stack([ld * np.cos(hd), ld * np.sin(hd), wd_seq * dt])
-    for vd, wd, (adx, ady, dth) in zip(vd_seq.tolist(), wd_seq.tolist(), np.asarray(increments, float).tolist()):
-        cost += qx * ex * ex + qy * ey * ey + qt * eth * eth
-        c, s = np.cos(eth), np.sin(eth)
-        v = vd * c + k_x * ex
-        w = wd + k_theta * eth + (k_y * vd) * ey * np.divide(s, eth, out=np.ones(shape), where=eth != 0.0)
-        if limits is not None:
-            dv, dw = limits.a_max * dt, limits.alpha_max * dt
-            v = np.minimum(np.maximum(v, np.maximum(vp - dv, -limits.v_max)), np.minimum(vp + dv, limits.v_max))
-            w = np.minimum(np.maximum(w, np.maximum(wp - dw, -limits.w_max)), np.minimum(wp + dw, limits.w_max))
-            vp, wp = v, w
-        # robot's arc: chord length v·dt·sinc(φ/2) at angle φ/2, then rotate the error by −φ
-        h = w * half
-        ch, sh = np.cos(h), np.sin(h)
-        chord = (v * dt) * np.divide(sh, h, out=np.ones(shape), where=h != 0.0)
-        px = ex + c * adx - s * ady - chord * ch
-        py = ey + s * adx + c * ady - chord * sh
-        cp = 1.0 - 2.0 * sh * sh
-        sp = 2.0 * sh * ch
-        ex, ey = cp * px + sp * py, cp * py - sp * px
-        eth = eth + (dth - 2.0 * h)
-    if weights.cost_to_go:
-        return cost + cost_to_go(ex, ey, eth, k_x, k_y, k_theta, float(vd_seq[-1]), weights.q, weights.vd_floor)
-    px_, py_, pt_ = weights.p
-    return cost + px_ * ex * ex + py_ * ey * ey + pt_ * eth * eth
+    if increments is None and len(vd_seq) != len(wd_seq):
+        raise ValueError(f"vd_seq and wd_seq differ in length ({len(vd_seq)}, {len(wd_seq)})")
+    n = min(len(vd_seq), len(wd_seq), len(increments) if increments is not None else len(vd_seq))
+    pred = SampledPredictor(k_x, k_y, k_theta, n, dt=dt, limits=limits, weights=weights)
+    inc = None if increments is None else np.asarray(increments, float)[:n]
+    # the periods are the shortest of the sequences; v_d of the last given one sets the cost-to-go
+    return pred.costs(e0, vd_seq[:n], wd_seq[:n], v_prev=v_prev, w_prev=w_prev, increments=inc,
+                      vd_last=float(vd_seq[-1]) if weights.cost_to_go else None)
 
 
 def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d: float, dt: float,
