@@ -48,10 +48,18 @@ CHILD = textwrap.dedent("""
 """)
 
 
+def _default_signals() -> None:
+    # A child inherits ignored signals: a test run started in the background (``cmd &``, nohup, some CI
+    # runners) has SIGINT and SIGHUP ignored, and the client rightly leaves an ignored signal ignored.
+    # The program under test is an operator's program started from a terminal: default dispositions.
+    for sig in (signal.SIGINT, signal.SIGHUP, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 def _start_child(url: str, mode: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-c", CHILD, url, mode], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env, preexec_fn=_default_signals)
     line = proc.stdout.readline()
     if "DRIVING" not in line:
         proc.kill()
