@@ -275,9 +275,13 @@ class FastGains:
         bound = max(sq + 0.5 * ctx.e[2] ** 2 / self._ky, self._v_ref)
         if self._ball is None or self._ball[0] != self.error_noise:
             se, st = self.error_noise
-            self._ball = (self.error_noise, se * se + 0.5 * st * st / ky)
-        ball = self._ball[1]                          # V of a noise-sized error: inside it only boundedness counts
-        return (ky == self._ky) | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound + ball)
+            ball = se * se + 0.5 * st * st / ky       # V of a noise-sized error: inside it only boundedness counts
+            self._ball = (self.error_noise, ball if ball.any() else 0.0, {})
+        _, ball, same = self._ball
+        keep = same.get(self._ky)
+        if keep is None:
+            keep = same[self._ky] = ky == self._ky
+        return keep | (sq + 0.5 * ctx.e[2] ** 2 / ky <= bound + ball)
 
     def _predictor(self, dt: float, n: int) -> SampledPredictor:
         """The kept predictor for prediction step dt (s) and n periods."""

@@ -41,12 +41,13 @@ except ImportError:                     # pragma: no cover - numpy < 2
             return np.minimum(out, hi, out=out)
 
 # Speed (both predictors). A decision is a fixed sequence of numpy calls on arrays of a few hundred elements, so
-# its time is the number of calls times their overhead (0.3-0.6 us each), not arithmetic. The predictor classes
+# its time is the number of calls times their overhead (0.25-0.6 us each), not arithmetic. The predictor classes
 # below therefore keep everything that depends only on the candidates (gain products, limits, buffers, views)
-# between decisions, write every result into preallocated buffers, store the trajectory in history arrays so
-# the running cost is summed once at the end, and take sin(x)/x as a plain division: 0/0 only arises where an
-# angle is exactly zero, and then the NaN reaches the cost and the whole prediction is recomputed with the
-# exact limit (rare: the first sample of a straight start, a turn rate clipped to exactly zero).
+# between decisions, write every result into preallocated buffers (out given by position), store the
+# trajectory in history arrays so the running cost is summed once at the end, and take sin(x)/x as a plain
+# division: 0/0 only arises where an angle is exactly zero (sin is computed from the angle itself), and then
+# the floating-point 'invalid' flag stops the prediction, which is redone with the exact limit (rare: a
+# straight start, a turn rate clipped to exactly zero).
 
 
 class PaperPredictor:
@@ -75,9 +76,10 @@ class PaperPredictor:
 
     def costs(self, e0, v_d: float, w_d: float) -> np.ndarray:
         """Predicted cost of every candidate from error e0 (m, m, rad) with v_d, ω_d (m/s, rad/s) held."""
-        with np.errstate(invalid="ignore"):
-            j = self._costs(e0, v_d, w_d, False)
-        if np.isnan(np.add.reduce(j)):                    # an exactly zero e_θ: redo with sinc(0) = 1
+        try:
+            with np.errstate(invalid="raise"):
+                j = self._costs(e0, v_d, w_d, False)
+        except FloatingPointError:                        # 0/0 in sin(x)/x, x = e_θ exactly 0: redo with sinc(0) = 1
             j = self._costs(e0, v_d, w_d, True)
         return j.reshape(self.shape)
 
@@ -222,14 +224,20 @@ class SampledPredictor:
             self._lim = np.empty((2, c))
             self._lim[0], self._lim[1] = limits.v_max, limits.w_max
             self._nlim = -self._lim
-        # per period, for every candidate: k_y·v_d; v_d, ω_d, Δθ_d; a_d (the desired posture's motion)
-        self._kyv = np.empty((n, c))
+        # per period, for every candidate: (k_x, k_y·v_d) pairs, to multiply (e_x, e_y) with in one operation;
+        # v_d, ω_d, Δθ_d; a_d (the desired posture's motion)
+        self._kk = np.empty((n, c, 2))
+        self._kk[..., 0] = self._kx
+        self._kyv = self._kk[..., 1]
         self._rtab, self._rsrc = np.empty((3, n, c)), np.empty((3, n, 1))
         self._ad, self._adsrc = np.empty((n, c), complex), np.empty((n, 1), complex)
         zh, th = self._zh, self._th
         vd, wd, dth = self._rtab
-        self._steps = [(zh[k], zh[k].real, zh[k].imag, th[k], zh[k + 1], th[k + 1],
-                        self._kyv[k], vd[k], wd[k], dth[k], self._ad[k]) for k in range(n)]
+        zf = zh.view(float)                                # (e_x, e_y) pairs as reals
+        self._steps = [(zh[k], zf[k], th[k], zh[k + 1], th[k + 1], self._kk[k].reshape(-1), vd[k], wd[k], dth[k],
+                        self._ad[k]) for k in range(n)]
+        self._kxey = np.empty(2 * c)                       # (k_x e_x, k_y v_d e_y) pairs
+
         # the running and terminal weights of every period, on (e_x, e_y) pairs and on e_θ
         self._q = tuple(qi * dt for qi in weights.q)
         self._wxy = np.empty((n + 1, c, 2))
@@ -255,15 +263,16 @@ class SampledPredictor:
             raise ValueError(f"this predictor covers {n} periods")
         if k_theta is not None:
             np.copyto(self._kt, np.broadcast_to(np.asarray(k_theta, float), self.shape).ravel())
-        np.multiply(vd_seq[:, None], self._ky, self._kyv)
+        np.multiply(vd_seq[:, None], self._ky, self._kyv)   # k_y·v_d (into the (k_x, k_y v_d) pairs)
         rsrc, ad = self._rsrc[..., 0], self._adsrc[:, 0]
         rsrc[0] = vd_seq
         rsrc[1] = wd_seq
         if increments is None:
             hd = wd_seq * (0.5 * dt)
-            ld = vd_seq * dt * _sinc(hd)
+            sh = np.sin(hd)
+            ld = vd_seq * dt * np.divide(sh, hd, out=np.ones_like(hd), where=hd != 0.0)     # sinc(hd)
             np.multiply(ld, np.cos(hd), ad.real)
-            np.multiply(ld, np.sin(hd), ad.imag)
+            np.multiply(ld, sh, ad.imag)
             np.multiply(wd_seq, dt, rsrc[2])
         else:
             inc = np.asarray(increments, float)
@@ -282,10 +291,11 @@ class SampledPredictor:
             room = min((lim.v_max - abs(v_prev)) / dv if dv > 0 else math.inf,
                        (lim.w_max - abs(w_prev)) / dw if dw > 0 else math.inf)
             self._safe = min(n, max(int(min(room, n + 1) * (1.0 - 1e-9)) - 1, 0))
-        with np.errstate(invalid="ignore"):
-            j = self._costs(e0, v_prev, w_prev, vd_last, fast, False)
-        if np.isnan(np.add.reduce(j)):                    # an angle exactly 0 after the first period: 0/0 in
-            j = self._costs(e0, v_prev, w_prev, vd_last, False, True)   # sin(x)/x; redo with its limit 1
+        try:
+            with np.errstate(invalid="raise"):
+                j = self._costs(e0, v_prev, w_prev, vd_last, fast, False)
+        except FloatingPointError:                        # 0/0 in sin(x)/x, an angle exactly 0 after the first
+            j = self._costs(e0, v_prev, w_prev, vd_last, False, True)   # period: redo with sinc(0) = 1
         return j.reshape(self.shape)
 
     def _costs(self, e0, v_prev, w_prev, vd_last, fast: bool, exact_sinc: bool) -> np.ndarray:
@@ -330,20 +340,21 @@ class SampledPredictor:
         vdt, mh = h2
         (vw, vw_v, vw_w), (vwp, vwp_v, vwp_w) = self._vwrows
         safe = self._safe
+        kxey = self._kxey
+        kxex, kyey = kxey[0::2], kxey[1::2]
         se.fill(self._sinc0)
-        for k, (z, ex, ey, eth, nz, neth, kyv, vd, wd, dth, ad) in enumerate(self._steps):
+        for k, (z, zf, eth, nz, neth, kk, vd, wd, dth, ad) in enumerate(self._steps):
             if k:
                 cos(eth, ur)
                 sin(eth, ui)
                 divide(ui, eth, se)
-            multiply(kyv, ey, t4)
-            multiply(t4, se, t4)                           # k_y v_d e_y sinc(e_θ)
+            multiply(zf, kk, kxey)                         # (k_x e_x, k_y v_d e_y)
+            multiply(kyey, se, t4)                         # k_y v_d e_y sinc(e_θ)
             multiply(kt, eth, t3)
             add(wd, t3, t3)
             add(t3, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
             multiply(vd, ur, t1)
-            multiply(kx, ex, t2)
-            add(t1, t2, vw_v)                              # v = v_d cos e_θ + k_x e_x
+            add(t1, kxex, vw_v)                            # v = v_d cos e_θ + k_x e_x
             subtract(vwp, dv, lo)
             add(vwp, dv, hi)
             clip(vw, lo, hi, vw)                           # acceleration window, then the velocity limits
@@ -378,8 +389,10 @@ class SampledPredictor:
         sat = self.limits is not None
         if sat:
             dv, lim, nlim = self._dv, self._lim, self._nlim
+        kxey = self._kxey
+        kxex, kyey = kxey[0::2], kxey[1::2]
         se.fill(self._sinc0)
-        for k, (z, ex, ey, eth, nz, neth, kyv, vd, wd, dth, ad) in enumerate(self._steps):
+        for k, (z, zf, eth, nz, neth, kk, vd, wd, dth, ad) in enumerate(self._steps):
             if k:
                 cos(eth, ur)
                 sin(eth, ui)
@@ -389,14 +402,13 @@ class SampledPredictor:
                     divide(ui, eth, se, where=mask)
                 else:
                     divide(ui, eth, se)
-            multiply(kyv, ey, t4)
-            multiply(t4, se, t4)
+            multiply(zf, kk, kxey)
+            multiply(kyey, se, t4)
             multiply(kt, eth, t3)
             add(wd, t3, t3)
             add(t3, t4, vw_w)
             multiply(vd, ur, t1)
-            multiply(kx, ex, t2)
-            add(t1, t2, vw_v)
+            add(t1, kxex, vw_v)
             if sat:                                        # as written in the law: max/min of the bounds
                 subtract(vwp, dv, lo)
                 np.maximum(lo, nlim, out=lo)
