@@ -506,6 +506,20 @@ def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d:
         vecp = np.full(shape + (4,), np.inf)
     out[..., 1] = vecp[..., 0]
     out[..., 2] = vecp[..., 3]
-    rho = np.max(np.abs(np.linalg.eigvals(amat)), axis=-1)
-    out[..., 1:][rho >= 1.0] = np.inf
+    out[..., 1:][_spectral_radius(amat) >= 1.0] = np.inf
     return out
+
+
+def _spectral_radius(amat: np.ndarray) -> np.ndarray:
+    """max |eigenvalue| of each 2×2 matrix: in closed form, and by LAPACK (numpy.linalg.eigvals) for the ones
+    whose closed-form value lies within 1e-6 of 1, so that the test ρ ≥ 1 is always decided as LAPACK decides it
+    (the closed form is far cheaper for a batch of small matrices, and its error is far below 1e-6)."""
+    a, b, c, d = amat[..., 0, 0], amat[..., 0, 1], amat[..., 1, 0], amat[..., 1, 1]
+    half_tr = 0.5 * (a + d)
+    disc = half_tr * half_tr - (a * d - b * c)
+    with np.errstate(invalid="ignore"):
+        rho = np.where(disc >= 0.0, np.abs(half_tr) + np.sqrt(np.abs(disc)), np.sqrt(np.abs(half_tr * half_tr - disc)))
+    near = ~(np.abs(rho - 1.0) >= 1e-6)                # also NaN or inf entries
+    if near.any():
+        rho[near] = np.max(np.abs(np.linalg.eigvals(amat[near])), axis=-1)
+    return rho
