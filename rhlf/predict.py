@@ -71,7 +71,7 @@ class PaperPredictor:
         self._m = m = max(self.steps - 1, 0)              # Euler steps after the first, common one
         self._hist = np.empty((m + 1, 3, n))              # error after steps 1 .. m + 1
         self._rows = [tuple(h) for h in self._hist]
-        self._buf = tuple(np.empty(n) for _ in range(8))
+        self._buf = tuple(np.empty(n) for _ in range(12))
         self._mask = np.empty(n, bool)
 
     def costs(self, e0, v_d: float, w_d: float) -> np.ndarray:
@@ -91,47 +91,48 @@ class PaperPredictor:
         cost0 = qx * e0x * e0x + qy * e0y * e0y + qt * e0t * e0t      # same for every candidate
         hvd, hwd = dt * v_d, dt * w_d
         decay_x, decay_t, hkt = self._decay_x, self._decay_t, self._hkt
-        s, se, corr, hw, tmp, hvdv, hwdv, ones = self._buf
+        s, se, c1, corr, h1, h2, hw, t1, t2, hvdv, hwdv, ones = self._buf
         hvdv.fill(hvd)
         hwdv.fill(hwd)
         # first Euler step from the common initial error: scalar sin and sinc
         s0 = np.sin(e0t)
         corr0 = hvd * e0y * (s0 / e0t if e0t != 0.0 else 1.0)
         ex, ey, eth = self._rows[0]
-        multiply(hkt, e0t, out=hw)
-        add(hw, hwd, out=hw)
-        add(hw, corr0, out=hw)
-        multiply(decay_x, e0x, out=ex)
-        multiply(hw, e0y, out=tmp)
-        add(ex, tmp, out=ex)
-        multiply(hw, e0x, out=tmp)
-        subtract(e0y + hvd * s0, tmp, out=ey)
-        multiply(decay_t, e0t, out=eth)
-        subtract(eth, corr0, out=eth)
+        multiply(hkt, e0t, h1)
+        add(h1, hwd, h2)
+        add(h2, corr0, hw)
+        multiply(decay_x, e0x, t1)
+        multiply(hw, e0y, t2)
+        add(t1, t2, ex)
+        multiply(hw, e0x, t1)
+        subtract(e0y + hvd * s0, t1, ey)
+        multiply(decay_t, e0t, t1)
+        subtract(t1, corr0, eth)
+        # (every operation writes a buffer that is not one of its inputs: in place is slower for small arrays)
         for nx, ny, nt in self._rows[1:]:
-            sin(eth, out=s)
+            sin(eth, s)
             if exact_sinc:
-                np.not_equal(eth, 0.0, out=self._mask)
+                np.not_equal(eth, 0.0, self._mask)
                 ones.fill(1.0)
-                divide(s, eth, out=ones, where=self._mask)
-                multiply(ey, hvdv, out=corr)
-                multiply(corr, ones, out=corr)                 # h·v_d·e_y·sinc(e_θ)
+                divide(s, eth, ones, where=self._mask)
+                multiply(ey, hvdv, c1)
+                multiply(c1, ones, corr)                   # h·v_d·e_y·sinc(e_θ)
             else:
-                divide(s, eth, out=se)
-                multiply(ey, hvdv, out=corr)
-                multiply(corr, se, out=corr)
-            multiply(hkt, eth, out=hw)
-            add(hw, corr, out=hw)
-            add(hw, hwdv, out=hw)                              # h·ω
-            multiply(ex, decay_x, out=nx)
-            multiply(ey, hw, out=tmp)
-            add(nx, tmp, out=nx)
-            multiply(s, hvdv, out=tmp)
-            add(ey, tmp, out=ny)
-            multiply(ex, hw, out=tmp)
-            subtract(ny, tmp, out=ny)
-            multiply(eth, decay_t, out=nt)
-            subtract(nt, corr, out=nt)
+                divide(s, eth, se)
+                multiply(ey, hvdv, c1)
+                multiply(c1, se, corr)
+            multiply(hkt, eth, h1)
+            add(h1, corr, h2)
+            add(h2, hwdv, hw)                              # h·ω
+            multiply(ex, decay_x, t1)
+            multiply(ey, hw, t2)
+            add(t1, t2, nx)
+            multiply(s, hvdv, t1)
+            add(ey, t1, t2)
+            multiply(ex, hw, t1)
+            subtract(t2, t1, ny)
+            multiply(eth, decay_t, t1)
+            subtract(t1, corr, nt)
             ex, ey, eth = nx, ny, nt
         run = self._hist[:self._m]
         sx, sy, st = np.add.reduce(run * run, axis=0)      # Σ e² over the steps, in order
@@ -211,7 +212,7 @@ class SampledPredictor:
         self._zh = np.empty((n + 1, c), complex)          # e_x + i e_y at the start of each period and at the end
         self._th = np.empty((n + 1, c))                   # e_θ likewise
         self._u, self._w, self._y = (np.empty(c, complex) for _ in range(3))
-        self._buf = tuple(np.empty(c) for _ in range(8))
+        self._buf = tuple(np.empty(c) for _ in range(10))
         self._mask = np.empty(c, bool)
         self._vw = (np.empty((2, c)), np.empty((2, c)))   # (v, ω) of this period and of the one before
         self._vwrows = tuple((b, b[0], b[1]) for b in self._vw)
@@ -333,7 +334,7 @@ class SampledPredictor:
         """The periods with limits, the previous command inside them, and sinc as a plain division."""
         multiply, add, subtract, divide, cos, sin, clip = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin, _clip
         kx, kt, ht, dv, lim, nlim = self._kx, self._kt, self._ht, self._dv, self._lim, self._nlim
-        se, t1, t2, t3, t4, t5, sh, ch = self._buf
+        se, t1, t2, t3, t4, t5, t6, t7, sh, ch = self._buf
         u, w, y = self._u, self._w, self._y
         ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
         h2, lo, hi = self._h2, self._lo, self._hi
@@ -351,8 +352,8 @@ class SampledPredictor:
             multiply(zf, kk, kxey)                         # (k_x e_x, k_y v_d e_y)
             multiply(kyey, se, t4)                         # k_y v_d e_y sinc(e_θ)
             multiply(kt, eth, t3)
-            add(wd, t3, t3)
-            add(t3, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
+            add(wd, t3, t7)
+            add(t7, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
             multiply(vd, ur, t1)
             add(t1, kxex, vw_v)                            # v = v_d cos e_θ + k_x e_x
             subtract(vwp, dv, lo)
@@ -372,14 +373,14 @@ class SampledPredictor:
             subtract(yr, ch, yr)
             multiply(y, w, nz)                             # z' = w·(w·(z + u·a_d) − chord)
             add(mh, mh, t5)
-            add(dth, t5, t5)
-            add(eth, t5, neth)                             # e_θ + (Δθ_d − 2h)
+            add(dth, t5, t6)
+            add(eth, t6, neth)                             # e_θ + (Δθ_d − 2h)
 
     def _run(self, exact_sinc: bool) -> None:
         """Every other case: no limits, a previous command outside them, or sinc(0) = 1 exactly."""
         multiply, add, subtract, divide, cos, sin = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin
         kx, kt, ht = self._kx, self._kt, self._ht
-        se, t1, t2, t3, t4, t5, sh, ch = self._buf
+        se, t1, t2, t3, t4, t5, t6, t7, sh, ch = self._buf
         mask = self._mask
         u, w, y = self._u, self._w, self._y
         ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
@@ -405,8 +406,8 @@ class SampledPredictor:
             multiply(zf, kk, kxey)
             multiply(kyey, se, t4)
             multiply(kt, eth, t3)
-            add(wd, t3, t3)
-            add(t3, t4, vw_w)
+            add(wd, t3, t7)
+            add(t7, t4, vw_w)
             multiply(vd, ur, t1)
             add(t1, kxex, vw_v)
             if sat:                                        # as written in the law: max/min of the bounds
@@ -435,8 +436,8 @@ class SampledPredictor:
             subtract(yr, ch, yr)
             multiply(y, w, nz)
             add(mh, mh, t5)
-            add(dth, t5, t5)
-            add(eth, t5, neth)
+            add(dth, t5, t6)
+            add(eth, t6, neth)
 
 
 def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
