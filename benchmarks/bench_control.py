@@ -95,14 +95,15 @@ def timing_section(report):
         for k in range(0, len(a["t"]), 10):
             ctxs.append(GainContext(a["e"][k], float(a["v_d"][k]), 0.0, float(a["v"][k - 1]) if k else 0.0,
                                     float(a["w"][k - 1]) if k else 0.0, DT))
-    grid, sp, fast = PaperGains(), ScipyPaperGains(), FastGains()
-    t_grid, t_sp, t_fast, ratios = [], [], [], []
+    grid, sp, fast, fast_np = PaperGains(), ScipyPaperGains(), FastGains(), FastGains(backend="numpy")
+    t_grid, t_sp, t_fast, t_fast_np, ratios = [], [], [], [], []
     for ctx in ctxs:
         d_g = grid.select(ctx)
         t_grid.append(min(grid.select(ctx).decision_time_s for _ in range(REPEATS)))   # best of n, as timeit does
         d_s = sp.select(ctx)
         t_sp.append(d_s.decision_time_s)
         t_fast.append(min(fast.select(ctx).decision_time_s for _ in range(REPEATS)))
+        t_fast_np.append(min(fast_np.select(ctx).decision_time_s for _ in range(REPEATS)))
         ratios.append(d_g.predicted_cost / d_s.predicted_cost)
     nm = run("switch", "nmpc", duration=30.0)
     t_nm = nm.decision_times()
@@ -111,6 +112,8 @@ def timing_section(report):
         "states": len(ctxs),
         "paper_vectorised_ms": {"median": med(t_grid) * 1e3, "max": max(t_grid) * 1e3},
         "fast_ms": {"median": med(t_fast) * 1e3, "max": max(t_fast) * 1e3},
+        "fast_numpy_ms": {"median": med(t_fast_np) * 1e3, "max": max(t_fast_np) * 1e3},
+        "fast_backend": fast._predictor(DT, fast.horizon_steps(DT)).backend,
         "scipy_ms": {"median": med(t_sp) * 1e3, "max": max(t_sp) * 1e3},
         "nmpc_ms": {"median": med(t_nm) * 1e3, "max": max(t_nm) * 1e3},
         "speedup_vs_scipy": med(t_sp) / med(t_grid),
@@ -120,7 +123,8 @@ def timing_section(report):
     t = report["timing"]
     print("== 1. gain decision time (per follower per sample) ==")
     print(f"states sampled along a paper-mode run of switch: {len(ctxs)}")
-    for k in ("paper_vectorised_ms", "fast_ms", "scipy_ms", "nmpc_ms"):
+    print(f"  (fast: prediction backend {t['fast_backend']}; fast_numpy: the numpy form, used without numba)")
+    for k in ("paper_vectorised_ms", "fast_ms", "fast_numpy_ms", "scipy_ms", "nmpc_ms"):
         print(f"  {k[:-3]:<18} median {t[k]['median']:8.3f} ms   max {t[k]['max']:8.3f} ms")
     print(f"  vectorised is {t['speedup_vs_scipy']:.0f}x faster than scipy; cost ratio vectorised/scipy: "
           f"max {t['cost_ratio_vectorised_over_scipy']['max']:.4f}, mean {t['cost_ratio_vectorised_over_scipy']['mean']:.4f}")

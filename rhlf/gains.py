@@ -33,7 +33,8 @@ import numpy as np
 from scipy import optimize
 
 from .control import Gains, Limits, P3DX_LIMITS, lyapunov
-from .predict import (PaperPredictor, SampledCost, SampledPredictor, noise_covariance, paper_costs,
+from . import predict_jit
+from .predict import (PaperPredictor, SampledCost, SampledPredictor, noise_covariance, paper_costs, resolve_backend,
                       sampled_costs)
 
 #: The paper's constant gains (Figs. 9–10).
@@ -195,6 +196,7 @@ class FastGains:
     lyapunov_rule: bool = True
     error_noise: tuple[float, float] = (0.0, 0.0)
     noise_weights: tuple[float, float, float] = (30.0, 30.0, 30.0)
+    backend: str = "auto"
     name: str = "fast"
     _grid: np.ndarray = field(init=False, repr=False)
     _ky: float | None = field(default=None, init=False, repr=False)
@@ -211,6 +213,8 @@ class FastGains:
         self._tau: dict = {}
         self._ball: tuple | None = None
         self._noise_weighted: dict = {}
+        if resolve_backend(self.backend) == "numba":
+            predict_jit.kernel()                      # compiled (or loaded from numba's cache) now, not mid-run
 
     def candidates(self, v_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Candidate (k_x, k_y, k_θ) arrays at desired speed v_d (m/s).
@@ -292,7 +296,7 @@ class FastGains:
                 self._predictors.clear()
             kx, ky, kt = self._grid
             pred = self._predictors[key] = SampledPredictor(kx, ky, kt, n, dt=dt, limits=self.limits,
-                                                            weights=self.weights)
+                                                            weights=self.weights, backend=self.backend)
         return pred
 
     def costs(self, ctx: GainContext) -> np.ndarray:
@@ -310,7 +314,7 @@ class FastGains:
                                              k_theta=None if self.zeta_values is None else kt)
         else:
             j = sampled_costs(ctx.e, vd, wd, kx, ky, kt, dt=dt, limits=self.limits, v_prev=ctx.v_prev,
-                              w_prev=ctx.w_prev, weights=self.weights, increments=inc)
+                              w_prev=ctx.w_prev, weights=self.weights, increments=inc, backend=self.backend)
         if self.error_noise != (0.0, 0.0):
             j = j + self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt)
         mask = self._admissible(ctx)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import predict_jit
 from .control import Limits
 
 
@@ -190,6 +191,20 @@ def cost_to_go(ex, ey, eth, k_x, k_y, k_theta, v_d: float, q=(1.0, 1.0, 1.0), vd
 
 
 
+BACKENDS = ("auto", "numpy", "numba")
+
+
+def resolve_backend(backend: str) -> str:
+    """``numba`` where asked for or (``auto``) installed, else ``numpy``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown prediction backend {backend!r}; choose one of {BACKENDS}")
+    if backend == "numba" and not predict_jit.AVAILABLE:
+        raise ValueError("prediction backend 'numba' needs numba (pip install 'aria-link-rhlf[speed]')")
+    if backend == "auto":
+        return "numba" if predict_jit.AVAILABLE else "numpy"
+    return backend
+
+
 class SampledPredictor:
     """:func:`sampled_costs` for one candidate set, horizon length, step, limits and weights, kept between decisions.
 
@@ -203,12 +218,19 @@ class SampledPredictor:
     """
 
     def __init__(self, k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, n_steps: int, *, dt: float = 0.1,
-                 limits: Limits | None = None, weights: SampledCost = SampledCost()) -> None:
+                 limits: Limits | None = None, weights: SampledCost = SampledCost(), backend: str = "auto") -> None:
         kx, ky, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_y, float), np.asarray(k_theta, float))
         self.shape = kx.shape
         self._kx, self._ky, self._kt = (np.array(a, float).ravel() for a in (kx, ky, kt))
         n, c = int(n_steps), self._kx.size
         self.n_steps, self.dt, self.limits, self.weights = n, dt, limits, weights
+        self.backend = resolve_backend(backend)
+        if self.backend == "numba":
+            self._kernel = predict_jit.kernel()
+            self._klim = predict_jit.kernel_inputs(limits, dt)
+            self._kq, self._kp = np.array(self._q_dt(weights, dt)), np.array(weights.p, float)
+            self._kout, self._kend = np.empty(c), np.empty((c, 3))
+            return
         self._zh = np.empty((n + 1, c), complex)          # e_x + i e_y at the start of each period and at the end
         self._th = np.empty((n + 1, c))                   # e_θ likewise
         self._u, self._w, self._y = (np.empty(c, complex) for _ in range(3))
@@ -240,7 +262,7 @@ class SampledPredictor:
         self._kxey = np.empty(2 * c)                       # (k_x e_x, k_y v_d e_y) pairs
 
         # the running and terminal weights of every period, on (e_x, e_y) pairs and on e_θ
-        self._q = tuple(qi * dt for qi in weights.q)
+        self._q = self._q_dt(weights, dt)
         self._wxy = np.empty((n + 1, c, 2))
         self._wxy[:n] = self._q[:2]
         self._wxy[n] = weights.p[:2]
@@ -249,6 +271,11 @@ class SampledPredictor:
         self._wth[n] = weights.p[2]
         self._safe = 0
         self._sinc0 = 1.0
+
+    @staticmethod
+    def _q_dt(weights: SampledCost, dt: float) -> tuple[float, float, float]:
+        """The running weights of one period."""
+        return tuple(qi * dt for qi in weights.q)
 
     def costs(self, e0, vd_seq: np.ndarray, wd_seq: np.ndarray, *, v_prev: float = 0.0, w_prev: float = 0.0,
               increments: np.ndarray | None = None, k_theta: np.ndarray | None = None,
@@ -264,6 +291,10 @@ class SampledPredictor:
             raise ValueError(f"this predictor covers {n} periods")
         if k_theta is not None:
             np.copyto(self._kt, np.broadcast_to(np.asarray(k_theta, float), self.shape).ravel())
+        if self.weights.cost_to_go and vd_last is None:
+            vd_last = float(vd_seq[-1])
+        if self.backend == "numba":
+            return self._costs_compiled(e0, vd_seq, wd_seq, v_prev, w_prev, increments, vd_last)
         np.multiply(vd_seq[:, None], self._ky, self._kyv)   # k_y·v_d (into the (k_x, k_y v_d) pairs)
         rsrc, ad = self._rsrc[..., 0], self._adsrc[:, 0]
         rsrc[0] = vd_seq
@@ -282,8 +313,6 @@ class SampledPredictor:
             rsrc[2] = inc[:, 2]
         self._rtab[...] = self._rsrc                      # one broadcast each over the candidates
         self._ad[...] = self._adsrc
-        if self.weights.cost_to_go and vd_last is None:
-            vd_last = float(vd_seq[-1])
         lim = self.limits
         fast = lim is not None and abs(v_prev) <= lim.v_max and abs(w_prev) <= lim.w_max
         if fast:
@@ -298,6 +327,29 @@ class SampledPredictor:
         except FloatingPointError:                        # 0/0 in sin(x)/x, an angle exactly 0 after the first
             j = self._costs(e0, v_prev, w_prev, vd_last, False, True)   # period: redo with sinc(0) = 1
         return j.reshape(self.shape)
+
+    def _costs_compiled(self, e0, vd_seq, wd_seq, v_prev, w_prev, increments, vd_last) -> np.ndarray:
+        """:meth:`costs` by the compiled kernel of :mod:`rhlf.predict_jit`."""
+        dt = self.dt
+        if increments is None:
+            hd = wd_seq * (0.5 * dt)
+            sh = np.sin(hd)
+            ld = vd_seq * dt * np.divide(sh, hd, out=np.ones_like(hd), where=hd != 0.0)     # sinc(hd)
+            adx, ady, dth = ld * np.cos(hd), ld * sh, wd_seq * dt
+        else:
+            inc = np.asarray(increments, float)
+            adx, ady, dth = (np.ascontiguousarray(inc[:, i]) for i in range(3))
+        e = np.array([float(e0[0]), float(e0[1]), float(e0[2])])
+        ctg = self.weights.cost_to_go
+        out, end = self._kout, self._kend
+        self._kernel(self._kx, self._ky, self._kt, e, float(v_prev), float(w_prev), np.ascontiguousarray(vd_seq),
+                     np.ascontiguousarray(wd_seq), adx, ady, dth, dt, self._klim, self._kq, self._kp, not ctg,
+                     out, end)
+        cost = out.copy()
+        if ctg:
+            cost += cost_to_go(end[:, 0], end[:, 1], end[:, 2], self._kx, self._ky, self._kt, vd_last,
+                               self.weights.q, self.weights.vd_floor)
+        return cost.reshape(self.shape)
 
     def _costs(self, e0, v_prev, w_prev, vd_last, fast: bool, exact_sinc: bool) -> np.ndarray:
         zh, th = self._zh, self._th
@@ -443,7 +495,7 @@ class SampledPredictor:
 def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
                   k_theta: np.ndarray, *, dt: float = 0.1, limits: Limits | None = None, v_prev: float = 0.0,
                   w_prev: float = 0.0, weights: SampledCost = SampledCost(),
-                  increments: np.ndarray | None = None) -> np.ndarray:
+                  increments: np.ndarray | None = None, backend: str = "auto") -> np.ndarray:
     """Predicted cost of the sampled, saturated closed loop for candidate gains (arrays of one shape).
 
     :param e0: current error (m, m, rad).
@@ -454,6 +506,8 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
     :param increments: optional (N, 3) motion of the desired posture over each period, in its own frame at
         the start of the period (m, m, rad), e.g. from a prediction of the leaders; default: arcs of
         (v_d, ω_d).
+    :param backend: ``numba`` (the compiled kernel of :mod:`rhlf.predict_jit`), ``numpy``, or ``auto``: numba
+        where installed.
 
     Repeated decisions over one candidate set are cheaper through a kept :class:`SampledPredictor`.
     """
@@ -461,7 +515,7 @@ def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k
     if increments is None and len(vd_seq) != len(wd_seq):
         raise ValueError(f"vd_seq and wd_seq differ in length ({len(vd_seq)}, {len(wd_seq)})")
     n = min(len(vd_seq), len(wd_seq), len(increments) if increments is not None else len(vd_seq))
-    pred = SampledPredictor(k_x, k_y, k_theta, n, dt=dt, limits=limits, weights=weights)
+    pred = SampledPredictor(k_x, k_y, k_theta, n, dt=dt, limits=limits, weights=weights, backend=backend)
     inc = None if increments is None else np.asarray(increments, float)[:n]
     # the periods are the shortest of the sequences; v_d of the last given one sets the cost-to-go
     return pred.costs(e0, vd_seq[:n], wd_seq[:n], v_prev=v_prev, w_prev=w_prev, increments=inc,

@@ -20,8 +20,14 @@ from rhlf.follower import FollowerController
 from rhlf.gains import FastGains, GainContext, GainDecision, PaperGains
 from rhlf.predict import (PaperPredictor, SampledCost, SampledPredictor, cost_to_go, noise_covariance, paper_costs,
                           sampled_costs)
+from rhlf.predict_jit import AVAILABLE as NUMBA_AVAILABLE
 from rhlf.scenario import load_scenario
 from rhlf.sim import simulate
+
+#: both forms of the sampled prediction: numpy, and the numba kernel where numba is installed
+BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(not NUMBA_AVAILABLE,
+                                                                     reason="numba is not installed"))]
+with_backends = pytest.mark.parametrize("backend", BACKENDS)
 
 COST_RTOL = 1e-12      # "equal to rounding" for a chosen candidate's cost
 ARRAY_RTOL = 1e-11     # every candidate's cost (some are far from any optimum and saturate hard)
@@ -275,8 +281,9 @@ def test_paper_costs_equal_the_reference_exactly():
                           ref_paper_costs((0.3, 0.2, 0.1), 0.15, 0.0, np.array([0.1]), np.array([0.3])))
 
 
+@with_backends
 @pytest.mark.parametrize("limits", [P3DX_LIMITS, Limits(0.5, 1.0, 0.2, 1.5), None])
-def test_sampled_costs_equal_the_reference_to_rounding(limits):
+def test_sampled_costs_equal_the_reference_to_rounding(limits, backend):
     rng = np.random.default_rng(12 if limits is None else 13)
     kx, ky, kt = FastGains()._grid
     if limits is None:
@@ -296,27 +303,30 @@ def test_sampled_costs_equal_the_reference_to_rounding(limits):
             return ref_sampled_costs(e, vd, wd, kx, ky, kt, limits=limits, v_prev=ctx.v_prev, w_prev=ctx.w_prev,
                                      weights=weights, increments=inc)
         new = sampled_costs(ctx.e, vd, wd, kx, ky, kt, limits=limits, v_prev=ctx.v_prev, w_prev=ctx.w_prev,
-                            weights=weights, increments=inc)
+                            weights=weights, increments=inc, backend=backend)
         assert_costs_close(new, ref(ctx.e))
 
 
-def test_sampled_costs_shapes_and_uneven_sequences():
+@with_backends
+def test_sampled_costs_shapes_and_uneven_sequences(backend):
     kx, ky = np.meshgrid([0.4, 0.8, 1.5], [1.0, 8.0, 64.0])
     e, vd, wd = (0.3, -0.2, 0.4), np.full(7, 0.15), np.full(9, 0.05)
     inc = np.tile([0.015, 0.001, 0.005], (8, 1))
     for w in (SampledCost(), SampledCost(cost_to_go=True)):          # zip() of the reference: 7 periods
         ref = ref_sampled_costs(e, vd, wd, kx, ky, 1.0, limits=P3DX_LIMITS, weights=w, increments=inc)
-        assert_costs_close(sampled_costs(e, vd, wd, kx, ky, 1.0, limits=P3DX_LIMITS, weights=w, increments=inc), ref)
+        assert_costs_close(sampled_costs(e, vd, wd, kx, ky, 1.0, limits=P3DX_LIMITS, weights=w, increments=inc,
+                                         backend=backend), ref)
     with pytest.raises(ValueError):                                   # as the reference's broadcasting does
-        sampled_costs(e, vd, wd, kx, ky, 1.0)
+        sampled_costs(e, vd, wd, kx, ky, 1.0, backend=backend)
     ref = ref_sampled_costs(e, vd[:0], wd[:0], kx, ky, 1.0, limits=P3DX_LIMITS)                 # no period
-    assert_costs_close(sampled_costs(e, vd[:0], wd[:0], kx, ky, 1.0, limits=P3DX_LIMITS), ref)
-    pred = SampledPredictor(kx, ky, 1.0, 7, limits=P3DX_LIMITS)
+    assert_costs_close(sampled_costs(e, vd[:0], wd[:0], kx, ky, 1.0, limits=P3DX_LIMITS, backend=backend), ref)
+    pred = SampledPredictor(kx, ky, 1.0, 7, limits=P3DX_LIMITS, backend=backend)
     with pytest.raises(ValueError):
         pred.costs(e, vd, wd)
 
 
-def test_exactly_zero_angles_take_the_exact_limit():
+@with_backends
+def test_exactly_zero_angles_take_the_exact_limit(backend):
     """e_θ = 0 at the start or later, and a turn rate clipped to exactly 0: sinc = 1 as in the reference."""
     kx, ky, kt = FastGains()._grid
     n = 20
@@ -326,7 +336,8 @@ def test_exactly_zero_angles_take_the_exact_limit():
     for e, vd, wd, vp, wp in cases:
         ref = ref_sampled_costs(e, np.full(n, vd), np.full(n, wd), kx, ky, kt, limits=P3DX_LIMITS, v_prev=vp,
                                 w_prev=wp)
-        new = sampled_costs(e, np.full(n, vd), np.full(n, wd), kx, ky, kt, limits=P3DX_LIMITS, v_prev=vp, w_prev=wp)
+        new = sampled_costs(e, np.full(n, vd), np.full(n, wd), kx, ky, kt, limits=P3DX_LIMITS, v_prev=vp, w_prev=wp,
+                            backend=backend)
         assert_costs_close(new, ref)
         grid = PaperGains()
         assert np.array_equal(paper_costs(e, vd, wd, grid._kx, grid._kt), ref_paper_costs(e, vd, wd, grid._kx, grid._kt))
@@ -367,12 +378,13 @@ FAST_VARIANTS = {
 }
 
 
+@with_backends
 @pytest.mark.parametrize("variant", list(FAST_VARIANTS))
-def test_fast_decisions_equal_the_reference_along_random_sequences(variant):
+def test_fast_decisions_equal_the_reference_along_random_sequences(variant, backend):
     """Sequences of states, so the Lyapunov rule's state (k_y in force, V at the last switch) is exercised."""
     rng = np.random.default_rng(31 + list(FAST_VARIANTS).index(variant))
     opts = FAST_VARIANTS[variant]
-    new, ref = FastGains(**opts), RefFastGains(**opts)
+    new, ref = FastGains(**opts, backend=backend), RefFastGains(**opts)
     n = new.horizon_steps(0.1)
     for _ in range(150):
         ctx = random_context(rng, n_path=n)
@@ -410,6 +422,7 @@ class Twin:
                                                       ("stop", "fast", 10.0), ("switch", "paper", 30.0),
                                                       ("switch", "noise-aware", 20.0), ("switch", "team", 8.0)])
 def test_decisions_along_simulated_runs_equal_the_reference(scenario, mode, duration):
+    """The `fast` modes with the default backend (numba where installed; the numpy form is covered above)."""
     twins = []
 
     def factory(name, scn, lim, frame):
@@ -428,10 +441,11 @@ def test_decisions_along_simulated_runs_equal_the_reference(scenario, mode, dura
     assert all(t.n == round(duration / 0.1) + 1 for t in twins)
 
 
-def test_kept_predictors_follow_the_policy_settings():
+@with_backends
+def test_kept_predictors_follow_the_policy_settings(backend):
     """Changing the limits or weights of a policy after use gives the predictions of the new settings."""
     rng = np.random.default_rng(41)
-    new, ref = FastGains(), RefFastGains()
+    new, ref = FastGains(backend=backend), RefFastGains()
     ctxs = [random_context(rng) for _ in range(5)]
     for ctx in ctxs:
         new.select(ctx), ref.select(ctx)
@@ -440,3 +454,13 @@ def test_kept_predictors_follow_the_policy_settings():
         pol.weights = SampledCost((1.0, 4.0, 0.5))
     for ctx in ctxs:
         assert_costs_close(new.costs(ctx), ref.costs(ctx))
+
+
+def test_prediction_backend_is_checked(monkeypatch):
+    kx, ky, kt = FastGains()._grid
+    with pytest.raises(ValueError, match="unknown prediction backend 'cuda'"):
+        SampledPredictor(kx, ky, kt, 20, backend="cuda")
+    monkeypatch.setattr("rhlf.predict_jit.AVAILABLE", False)
+    with pytest.raises(ValueError, match="needs numba"):
+        SampledPredictor(kx, ky, kt, 20, backend="numba")
+    assert SampledPredictor(kx, ky, kt, 20).backend == "numpy"          # auto: the numpy form without numba
