@@ -108,12 +108,16 @@ port = "{urls['R2']}"
 port = "{urls['R3']}"
 """)
         base = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg), "--duration", str(seconds)]
-        procs.append(subprocess.Popen(base + ["--role", "server"], stdin=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL))
-        for r in ("R1", "R2", "R3"):
-            procs.append(subprocess.Popen(base + ["--role", "agent", "--robot", r], stderr=subprocess.DEVNULL))
-        for p in procs:
-            p.wait(timeout=seconds + 60)
+        roles = {"server": ["--role", "server"], **{r: ["--role", "agent", "--robot", r] for r in ("R1", "R2", "R3")}}
+        for role, args in roles.items():
+            with open(folder / f"{role}.err", "w") as err:
+                procs.append(subprocess.Popen(base + args, stdin=subprocess.DEVNULL, stderr=err))
+        for role, p in zip(roles, procs):
+            try:
+                p.wait(timeout=seconds + 60)
+            except subprocess.TimeoutExpired:
+                tail = "".join((folder / f"{role}.err").read_text().splitlines(keepends=True)[-5:])
+                raise RuntimeError(f"lab layout, {gains}: the {role} process did not end; its last words:\n{tail}")
         return _stats(gains, [read_run_csv(folder / f"benchlab_{f}.csv")[f] for f in ("R2", "R3")])
     finally:
         for p in procs:

@@ -236,3 +236,14 @@ def test_virtual_clock_wait_sees_a_notify_while_time_moves():
     finally:
         stop.set()
         t.join(2)
+
+
+def test_a_command_at_the_limit_off_by_rounding_is_not_a_clamp(caplog):
+    """A controller saturating at the same limit may land one unit in the last place beyond it."""
+    enc = CommandEncoder(P3, Limits.from_robot(P3, None), "r")
+    w_max = enc.limits.w_max
+    _, _, w = enc.velocity(0.0, math.nextafter(w_max, math.inf))
+    assert w == pytest.approx(w_max) and enc.clamped == 0
+    assert not [r for r in caplog.records if "clamping" in r.getMessage()]
+    enc.velocity(0.0, w_max * 1.01)                       # really beyond: clamped and logged
+    assert enc.clamped == 1 and [r for r in caplog.records if "clamping" in r.getMessage()]

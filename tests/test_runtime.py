@@ -142,12 +142,14 @@ def test_group_server_start_lost_and_group_stop():
     server.step()
     kinds = [m.kind for m in got]
     assert kinds.count("fix") == 1 and "formation" in kinds and "start" not in str(got)
+    assert server.waiting_for() == ["R1", "R2"], "nothing heard yet: the start waits for both"
     doc = next(m for m in got if m.kind == "formation").body["schedule"]
     assert schedule_from_dict(doc) == STOP.schedule
     robot_bus.publish(_posture("R1", 0.0))
     robot_bus.publish(_posture("R2", 0.0))
     robot_bus.publish(_posture("R9", 0.0))                    # not of this team: refused
     assert server.bus.stats.rejected == 1
+    assert server.waiting_for() == []
     got.clear()
     clock.t = 0.1
     server.step()

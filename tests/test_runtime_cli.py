@@ -89,3 +89,32 @@ def test_leader_trajectory_from_a_file(tmp_path):
     cmd = dict(zip(np.round(r1.t, 1), zip(r1["v_cmd"], r1["w_cmd"])))
     assert cmd[2.0] == pytest.approx((0.2, 0.0)) and cmd[4.0] == pytest.approx((0.2, 0.3))
     assert cmd[5.9][0] == pytest.approx(0.0, abs=0.04), "the file's last row ends the program"
+
+
+def test_server_without_agents_says_what_it_waits_for(tmp_path):
+    """A server whose robots never report does not start them, and names them until stopped."""
+    import io
+    import threading
+
+    from rhlf.runtime.config import lab_config_from_dict
+    from rhlf.runtime.lab import run_lab
+
+    cfg = lab_config_from_dict({"team": {"name": "lonely", "clock": "real"}, "scenario": {"file": "stop"},
+                                "camera": {"source": "none"}, "bus": {"backend": "inprocess"},
+                                "robots": {"R1": {"port": "socket://127.0.0.1:9"},
+                                           "R2": {"port": "socket://127.0.0.1:10"}}})
+    stream, stop = io.StringIO(), threading.Event()
+    runner = threading.Thread(target=run_lab, args=(cfg, "server"), kwargs={"out_dir": tmp_path, "stream": stream,
+                                                                           "stop": stop, "duration_s": 5.0})
+    runner.start()
+    try:
+        for _ in range(300):
+            if "waiting" in stream.getvalue():
+                break
+            stop.wait(0.1)
+    finally:
+        stop.set()
+        runner.join(30)
+    assert not runner.is_alive()
+    assert "for R1, R2: no state heard yet" in stream.getvalue()
+    assert "t = " not in stream.getvalue(), "never started"

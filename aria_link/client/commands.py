@@ -100,6 +100,8 @@ class CommandEncoder:
         if -bound <= value <= bound:
             return value
         clamped = math.copysign(bound, value)
+        if abs(value) <= bound * (1.0 + 1e-9):     # the limit itself, off by rounding (e.g. a controller's own
+            return clamped                          # saturation at the same limit): nothing to warn about
         with self._lock:
             self.clamped += 1
             first = key not in self._logged

@@ -153,13 +153,23 @@ def _run_virtual(cfg: LabConfig, out: Path, duration: float, stream: TextIO | No
 
 
 def _progress(stream: TextIO | None):
-    state = {"next": 0.0}
+    """``report(t, duration)`` prints the schedule time every 10 s; ``report.waiting(names, wall)`` names the
+    robots the server still waits for, every 5 s of wall time (so a run that cannot start says why)."""
+    state = {"next": 0.0, "next_wait": 5.0}
 
     def report(t: float, duration: float) -> None:
         if stream is not None and (t >= state["next"] or t >= duration - 1e-9):
             stream.write(f"t = {t:6.1f}/{duration:.0f} s\n")
             stream.flush()
             state["next"] = t + 10.0
+
+    def waiting(names: list[str], wall: float) -> None:
+        if stream is not None and names and wall >= state["next_wait"]:
+            stream.write(f"waiting {wall:.0f} s for {', '.join(names)}: no state heard yet (is its agent running, "
+                         f"on the same bus?)\n")
+            stream.flush()
+            state["next_wait"] = wall + 5.0
+    report.waiting = waiting
     return report
 
 
@@ -293,6 +303,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                     report(max(ts, 0.0), duration)
                     if ts >= duration:
                         break
+                else:
+                    report.waiting(server.waiting_for(), time.perf_counter() - wall0)
             elif agents:
                 a = next(iter(agents.values()))
                 if a.closed or (a.core.t0 is not None and clock.now() - a.core.t0 >= duration):

@@ -171,6 +171,11 @@ class GroupServer:
                             "formation": self.schedule.formation_at(max(now - self.t0, 0.0)).name
                             if self.t0 is not None else None})
 
+    def waiting_for(self) -> list[str]:
+        """The robots of the schedule not heard from yet (the automatic start waits for every one)."""
+        with self._lock:
+            return [r for r in self.schedule.robots if r not in self.last_seen]
+
     def start(self, t0: float) -> None:
         """Start the schedule: schedule time 0 is team time ``t0`` (s)."""
         self.t0 = t0
