@@ -530,37 +530,39 @@ def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d:
     (pose-estimate noise of the robot and its leaders). Linearised on a straight line and sampled at dt with the
     command held: e_x ← (1 − k_x dt) e_x − k_x dt n_x, and for z = (e_y, e_θ), z ← A z + B n with
     A = I + F dt + (F dt)²/2, F = [[0, v_d], [−k_y v_d, −k_θ]], B = −[[0, 0], [k_y v_d, k_θ]]·dt (applied through
-    the first-order hold). The variances solve P = A P Aᵀ + B Σ Bᵀ (batched 4×4 linear solves). Unstable or
-    marginal candidates get +inf.
+    the first-order hold). The variances solve P = A P Aᵀ + B Σ Bᵀ: for symmetric P = [[p, q], [q, r]] that is
+    three linear equations in (p, q, r), solved per candidate by Cramer's rule in a few array operations (no
+    LAPACK call, which would release the GIL in the middle of a decision and let other threads delay it).
+    Unstable or marginal candidates get +inf.
     """
     kx, ky, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_y, float), np.asarray(k_theta, float))
     shape = kx.shape
     a = 1.0 - kx * dt
     with np.errstate(divide="ignore", invalid="ignore"):
         pxx = np.where(np.abs(a) < 1.0, (kx * dt * sigma_e) ** 2 / (1.0 - a * a), np.inf)
-    f = np.zeros(shape + (2, 2))
-    f[..., 0, 1] = v_d
-    f[..., 1, 0] = -ky * v_d
-    f[..., 1, 1] = -kt
-    fd = f * dt
-    amat = np.eye(2) + fd + fd @ fd / 2.0
-    b = np.zeros(shape + (2, 2))
-    b[..., 1, 0] = -ky * v_d * dt
-    b[..., 1, 1] = -kt * dt
-    sig = np.diag([sigma_e ** 2, sigma_theta ** 2])
-    w = b @ sig @ np.swapaxes(b, -1, -2)
-    # vec(P) = (I - A⊗A)^-1 vec(W), batched
-    kron = np.einsum("...ij,...kl->...ikjl", amat, amat).reshape(shape + (4, 4))
-    lhs = np.eye(4) - kron
-    vecw = w.reshape(shape + (4,))
+    # A = I + F dt + (F dt)²/2 with F dt = [[0, u], [−g u, −h]], u = v_d dt, g = k_y, h = k_θ dt; the diagonal
+    # as 1 − α and 1 − β, so that the differences from 1 below keep their digits when v_d or k_θ dt is small
+    u, h = v_d * dt, kt * dt
+    gu = ky * u
+    alpha = 0.5 * gu * u
+    beta = h - 0.5 * (h * h - gu * u)
+    a11, a22 = 1.0 - alpha, 1.0 - beta
+    a12 = u * (1.0 - 0.5 * h)
+    a21 = -gu * (1.0 - 0.5 * h)
+    # W = B Σ Bᵀ: only its e_θ row and column are non-zero
+    w22 = (gu * sigma_e) ** 2 + (h * sigma_theta) ** 2
+    # rows of M (p, q, r) = (0, 0, w22), from P − A P Aᵀ = W
+    m00, m01, m02 = alpha * (1.0 + a11), -2.0 * a11 * a12, -a12 * a12
+    m10, m11, m12 = -a11 * a21, (alpha + beta - alpha * beta) - a12 * a21, -a12 * a22
+    m20, m21, m22 = -a21 * a21, -2.0 * a21 * a22, beta * (1.0 + a22)
+    det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
     out = np.empty(shape + (3,))
     out[..., 0] = pxx
-    try:
-        vecp = np.linalg.solve(lhs, vecw[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        vecp = np.full(shape + (4,), np.inf)
-    out[..., 1] = vecp[..., 0]
-    out[..., 2] = vecp[..., 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[..., 1] = w22 * (m01 * m12 - m02 * m11) / det
+        out[..., 2] = w22 * (m00 * m11 - m01 * m10) / det
+    amat = np.empty(shape + (2, 2))
+    amat[..., 0, 0], amat[..., 0, 1], amat[..., 1, 0], amat[..., 1, 1] = a11, a12, a21, a22
     out[..., 1:][_spectral_radius(amat) >= 1.0] = np.inf
     return out
 

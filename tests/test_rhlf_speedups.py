@@ -343,6 +343,29 @@ def test_exactly_zero_angles_take_the_exact_limit(backend):
         assert np.array_equal(paper_costs(e, vd, wd, grid._kx, grid._kt), ref_paper_costs(e, vd, wd, grid._kx, grid._kt))
 
 
+def exact_noise_variances(kx, ky, kt, v_d, dt, sigma_e, sigma_theta):
+    """(P_yy, P_θθ) of noise_covariance's definition, in exact rational arithmetic from the float inputs."""
+    from fractions import Fraction as Q
+    kx, ky, kt, v_d, dt, se, st = (Q(float(x)) for x in (kx, ky, kt, v_d, dt, sigma_e, sigma_theta))
+    f = [[0, v_d * dt], [-ky * v_d * dt, -kt * dt]]
+    ff = [[sum(f[i][k] * f[k][j] for k in range(2)) for j in range(2)] for i in range(2)]
+    a = [[(1 if i == j else 0) + f[i][j] + ff[i][j] / 2 for j in range(2)] for i in range(2)]
+    b1, b2 = -ky * v_d * dt, -kt * dt                  # the e_θ row of B
+    w22 = b1 * b1 * se * se + b2 * b2 * st * st
+    (a11, a12), (a21, a22) = a
+    m = [[1 - a11 * a11, -2 * a11 * a12, -a12 * a12, 0],
+         [-a11 * a21, 1 - (a11 * a22 + a12 * a21), -a12 * a22, 0],
+         [-a21 * a21, -2 * a21 * a22, 1 - a22 * a22, w22]]
+    for c in range(3):                                 # Gauss-Jordan, exact
+        piv = next(r for r in range(c, 3) if m[r][c] != 0)
+        m[c], m[piv] = m[piv], m[c]
+        m[c] = [x / m[c][c] for x in m[c]]
+        for r in range(3):
+            if r != c:
+                m[r] = [x - m[r][c] * y for x, y in zip(m[r], m[c])]
+    return float(m[0][3]), float(m[2][3])
+
+
 def test_noise_covariance_equals_the_reference():
     rng = np.random.default_rng(14)
     kx, ky, kt = FastGains()._grid
@@ -352,7 +375,20 @@ def test_noise_covariance_equals_the_reference():
             new = noise_covariance(kx, ky, kt, v_d, 0.1, *sigma)
             assert np.array_equal(np.isinf(new), np.isinf(ref))
             fin = np.isfinite(ref)
-            np.testing.assert_allclose(new[fin], ref[fin], rtol=1e-9 if abs(v_d) < 1e-3 else 1e-12, atol=0)
+            if abs(v_d) >= 1e-3:       # well conditioned: within the reference's own rounding (LAPACK, 4x4 form)
+                np.testing.assert_allclose(new[fin], ref[fin], rtol=1e-9, atol=0)
+
+
+def test_noise_covariance_is_exact_where_the_system_is_nearly_singular():
+    """Small v_d makes P − A P Aᵀ = W nearly singular: the closed form keeps 1 − a² accurate there, where the
+    LAPACK reference loses up to half of its digits; both are checked against rational arithmetic."""
+    kx, ky, kt = FastGains()._grid
+    for v_d in (1e-4, -1e-4, 1e-3, 0.02, 0.3):
+        new = noise_covariance(kx, ky, kt, v_d, 0.1, 0.01, 0.015)
+        for i in range(0, kx.size, 7):
+            if np.isfinite(new[i, 1]):
+                exact = exact_noise_variances(kx[i], ky[i], kt[i], v_d, 0.1, 0.01, 0.015)
+                np.testing.assert_allclose(new[i, 1:], exact, rtol=1e-10, err_msg=f"v_d {v_d}, candidate {i}")
 
 
 # --------------------------------------------------------------------------------------------------------------
