@@ -234,7 +234,7 @@ class SampledPredictor:
         self._zh = np.empty((n + 1, c), complex)          # e_x + i e_y at the start of each period and at the end
         self._th = np.empty((n + 1, c))                   # e_θ likewise
         self._u, self._w, self._y = (np.empty(c, complex) for _ in range(3))
-        self._buf = tuple(np.empty(c) for _ in range(10))
+        self._buf = tuple(np.empty(c) for _ in range(9))
         self._mask = np.empty(c, bool)
         self._vw = (np.empty((2, c)), np.empty((2, c)))   # (v, ω) of this period and of the one before
         self._vwrows = tuple((b, b[0], b[1]) for b in self._vw)
@@ -362,10 +362,7 @@ class SampledPredictor:
         _, vwp_v, vwp_w = self._vwrows[1]
         vwp_v.fill(float(v_prev))
         vwp_w.fill(float(w_prev))
-        if fast:
-            self._run_fast()
-        else:
-            self._run(exact_sinc)
+        self._run(exact_sinc, self._safe if fast else 0)
         n = self.n_steps
         rows = n if self.weights.cost_to_go else n + 1    # the terminal cost is one more weighted row
         xy = zh[:rows].view(float).reshape(rows, -1, 2)   # (e_x, e_y) pairs
@@ -382,57 +379,13 @@ class SampledPredictor:
                                self.weights.q, self.weights.vd_floor)
         return cost
 
-    def _run_fast(self) -> None:
-        """The periods with limits, the previous command inside them, and sinc as a plain division."""
+    def _run(self, exact_sinc: bool, safe: int) -> None:
+        """The periods: law, saturation (acceleration window around the previous command, velocity limits from
+        period ``safe`` on; before it the window cannot reach them), held command along exact arcs.
+        ``exact_sinc``: sin(x)/x with the exact limit 1 at x = 0 (slower; see the note on speed above)."""
         multiply, add, subtract, divide, cos, sin, clip = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin, _clip
-        kx, kt, ht, dv, lim, nlim = self._kx, self._kt, self._ht, self._dv, self._lim, self._nlim
-        se, t1, t2, t3, t4, t5, t6, t7, sh, ch = self._buf
-        u, w, y = self._u, self._w, self._y
-        ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
-        h2, lo, hi = self._h2, self._lo, self._hi
-        vdt, mh = h2
-        (vw, vw_v, vw_w), (vwp, vwp_v, vwp_w) = self._vwrows
-        safe = self._safe
-        kxey = self._kxey
-        kxex, kyey = kxey[0::2], kxey[1::2]
-        se.fill(self._sinc0)
-        for k, (z, zf, eth, nz, neth, kk, vd, wd, dth, ad) in enumerate(self._steps):
-            if k:
-                cos(eth, ur)
-                sin(eth, ui)
-                divide(ui, eth, se)
-            multiply(zf, kk, kxey)                         # (k_x e_x, k_y v_d e_y)
-            multiply(kyey, se, t4)                         # k_y v_d e_y sinc(e_θ)
-            multiply(kt, eth, t3)
-            add(wd, t3, t7)
-            add(t7, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
-            multiply(vd, ur, t1)
-            add(t1, kxex, vw_v)                            # v = v_d cos e_θ + k_x e_x
-            subtract(vwp, dv, lo)
-            add(vwp, dv, hi)
-            clip(vw, lo, hi, vw)                           # acceleration window, then the velocity limits
-            if k >= safe:
-                clip(vw, nlim, lim, vw)
-            vw, vw_v, vw_w, vwp, vwp_v, vwp_w = vwp, vwp_v, vwp_w, vw, vw_v, vw_w
-            multiply(vwp, ht, h2)                          # (v·dt, −h)
-            cos(mh, wr)
-            sin(mh, wi)
-            divide(wi, mh, sh)
-            multiply(vdt, sh, ch)                          # chord v·dt·sinc(h)
-            multiply(u, ad, y)
-            add(y, z, y)
-            multiply(y, w, y)
-            subtract(yr, ch, yr)
-            multiply(y, w, nz)                             # z' = w·(w·(z + u·a_d) − chord)
-            add(mh, mh, t5)
-            add(dth, t5, t6)
-            add(eth, t6, neth)                             # e_θ + (Δθ_d − 2h)
-
-    def _run(self, exact_sinc: bool) -> None:
-        """Every other case: no limits, a previous command outside them, or sinc(0) = 1 exactly."""
-        multiply, add, subtract, divide, cos, sin = np.multiply, np.add, np.subtract, np.divide, np.cos, np.sin
-        kx, kt, ht = self._kx, self._kt, self._ht
-        se, t1, t2, t3, t4, t5, t6, t7, sh, ch = self._buf
+        kt, ht = self._kt, self._ht
+        se, t1, t3, t4, t5, t6, t7, sh, ch = self._buf
         mask = self._mask
         u, w, y = self._u, self._w, self._y
         ur, ui, wr, wi, yr = u.real, u.imag, w.real, w.imag, y.real
@@ -455,22 +408,22 @@ class SampledPredictor:
                     divide(ui, eth, se, where=mask)
                 else:
                     divide(ui, eth, se)
-            multiply(zf, kk, kxey)
-            multiply(kyey, se, t4)
+            multiply(zf, kk, kxey)                         # (k_x e_x, k_y v_d e_y)
+            multiply(kyey, se, t4)                         # k_y v_d e_y sinc(e_θ)
             multiply(kt, eth, t3)
             add(wd, t3, t7)
-            add(t7, t4, vw_w)
+            add(t7, t4, vw_w)                              # ω = ω_d + k_θ e_θ + k_y v_d e_y sinc(e_θ)
             multiply(vd, ur, t1)
-            add(t1, kxex, vw_v)
-            if sat:                                        # as written in the law: max/min of the bounds
+            add(t1, kxex, vw_v)                            # v = v_d cos e_θ + k_x e_x
+            if sat:                                        # clip to [max(prev − dv, −lim), min(prev + dv, lim)]
                 subtract(vwp, dv, lo)
-                np.maximum(lo, nlim, out=lo)
                 add(vwp, dv, hi)
-                np.minimum(hi, lim, out=hi)
-                np.maximum(vw, lo, out=vw)
-                np.minimum(vw, hi, out=vw)
+                if k >= safe:
+                    np.maximum(lo, nlim, out=lo)
+                    np.minimum(hi, lim, out=hi)
+                clip(vw, lo, hi, vw)
                 vw, vw_v, vw_w, vwp, vwp_v, vwp_w = vwp, vwp_v, vwp_w, vw, vw_v, vw_w
-                multiply(vwp, ht, h2)
+                multiply(vwp, ht, h2)                      # (v·dt, −h)
             else:
                 multiply(vw, ht, h2)
             cos(mh, wr)
@@ -481,15 +434,15 @@ class SampledPredictor:
                 divide(wi, mh, sh, where=mask)
             else:
                 divide(wi, mh, sh)
-            multiply(vdt, sh, ch)
+            multiply(vdt, sh, ch)                          # chord v·dt·sinc(h)
             multiply(u, ad, y)
             add(y, z, y)
             multiply(y, w, y)
             subtract(yr, ch, yr)
-            multiply(y, w, nz)
+            multiply(y, w, nz)                             # z' = w·(w·(z + u·a_d) − chord)
             add(mh, mh, t5)
             add(dth, t5, t6)
-            add(eth, t6, neth)
+            add(eth, t6, neth)                             # e_θ + (Δθ_d − 2h)
 
 
 def sampled_costs(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, k_x: np.ndarray, k_y: np.ndarray,
