@@ -181,7 +181,7 @@ def test_interrupt_keeps_the_log_and_reports(tmp_path):
     assert 2.9 <= tracks["R2"].t[-1] <= 3.1
 
 
-def test_fast_mode_matches_its_simulation(tmp_path):
+def test_fast_mode_matches_its_simulation(tmp_path, caplog):
     """`--gains fast` runs B and C with the noise-aware `fast` design (σ matched to the emulated camera); the
     in-process simulation of the same design (exact poses) is the reference. Backwards: ∫|e|² within 15 % and
     |e| < 0.05 reached within 3 s of the simulation. Switch: its post-switch transient (R3 starts 2.5 m off,
@@ -192,6 +192,8 @@ def test_fast_mode_matches_its_simulation(tmp_path):
     from rhlf.runtime.emulated import FAST_ERROR_NOISE
 
     results = run_demo(tmp_path, "fast", keys="BC", plots=False)
+    clamped = [r.getMessage() for r in caplog.records if "clamping" in r.getMessage()]
+    assert not clamped, "the controllers saturate at the robots' limits: nothing reaches the client beyond them"
     for r in results:
         doc = r.document
         scenario = load_scenario(doc["scenario"])

@@ -327,9 +327,11 @@ class RobotAgent:
             self.robot.set_velocity(0.0, 0.0)
             return
         rv, rw = self._residual
-        v_sent, w_sent = self.robot.set_velocity(v + rv, w + rw)
+        lim = self.robot.limits
+        v_req, w_req = _with_carry(v, rv, lim.v_max), _with_carry(w, rw, lim.w_max)
+        v_sent, w_sent = self.robot.set_velocity(v_req, w_req)
         # carry only the rounding part, not what the limits clamped away
-        self._residual = (_bounded(v + rv - v_sent, 0.001), _bounded(w + rw - w_sent, math.radians(1.0)))
+        self._residual = (_bounded(v_req - v_sent, 0.001), _bounded(w_req - w_sent, math.radians(1.0)))
 
     def _publish_posture(self, t: float, est, sip, state: str) -> None:
         self._seq += 1
@@ -416,6 +418,12 @@ class RobotAgent:
 
 def _bounded(x: float, limit: float) -> float:
     return min(max(x, -limit), limit)
+
+
+def _with_carry(x: float, carry: float, limit: float) -> float:
+    """x plus the carried rounding error, which never takes a command inside the robot's limit beyond it (a
+    command already beyond it goes as it is: the client clamps it and says so)."""
+    return x + carry if abs(x) > limit else _bounded(x + carry, limit)
 
 
 def make_core(name: str, schedule, gains: str, leader_program: LeaderProgram | None, limits: Limits = P3DX_LIMITS,
