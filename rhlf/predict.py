@@ -486,7 +486,7 @@ def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d:
     the first-order hold). The variances solve P = A P Aᵀ + B Σ Bᵀ: for symmetric P = [[p, q], [q, r]] that is
     three linear equations in (p, q, r), solved per candidate by Cramer's rule in a few array operations (no
     LAPACK call, which would release the GIL in the middle of a decision and let other threads delay it).
-    Unstable or marginal candidates get +inf.
+    Unstable or marginal candidates (the Jury test on A, no eigenvalue computed) get +inf.
     """
     kx, ky, kt = np.broadcast_arrays(np.asarray(k_x, float), np.asarray(k_y, float), np.asarray(k_theta, float))
     shape = kx.shape
@@ -514,22 +514,8 @@ def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d:
     with np.errstate(divide="ignore", invalid="ignore"):
         out[..., 1] = w22 * (m01 * m12 - m02 * m11) / det
         out[..., 2] = w22 * (m00 * m11 - m01 * m10) / det
-    amat = np.empty(shape + (2, 2))
-    amat[..., 0, 0], amat[..., 0, 1], amat[..., 1, 0], amat[..., 1, 1] = a11, a12, a21, a22
-    out[..., 1:][_spectral_radius(amat) >= 1.0] = np.inf
+    # Schur stability of the 2x2 A (Jury): both eigenvalues inside the unit circle iff |det| < 1, |tr| < 1 + det
+    det_a = a11 * a22 - a12 * a21
+    stable = (np.abs(det_a) < 1.0) & (np.abs(a11 + a22) < 1.0 + det_a)
+    out[..., 1:][~stable] = np.inf
     return out
-
-
-def _spectral_radius(amat: np.ndarray) -> np.ndarray:
-    """max |eigenvalue| of each 2×2 matrix: in closed form, and by LAPACK (numpy.linalg.eigvals) for the ones
-    whose closed-form value lies within 1e-6 of 1, so that the test ρ ≥ 1 is always decided as LAPACK decides it
-    (the closed form is far cheaper for a batch of small matrices, and its error is far below 1e-6)."""
-    a, b, c, d = amat[..., 0, 0], amat[..., 0, 1], amat[..., 1, 0], amat[..., 1, 1]
-    half_tr = 0.5 * (a + d)
-    disc = half_tr * half_tr - (a * d - b * c)
-    with np.errstate(invalid="ignore"):
-        rho = np.where(disc >= 0.0, np.abs(half_tr) + np.sqrt(np.abs(disc)), np.sqrt(np.abs(half_tr * half_tr - disc)))
-    near = ~(np.abs(rho - 1.0) >= 1e-6)                # also NaN or inf entries
-    if near.any():
-        rho[near] = np.max(np.abs(np.linalg.eigvals(amat[near])), axis=-1)
-    return rho
