@@ -6,6 +6,8 @@
    the client handing the SIP to the agent (its SIP listener, called by the reader thread right after parsing)
    to the command's bytes written to the port (``set_velocity`` returned), through the estimator, the formation
    geometry, the controller and the gain decision. Reported as p50/p99/max per gain mode. Goal: p99 <= 2 ms.
+   The robots' SIP cycles are spread over the period, as real robots' are (switched on at different times);
+   then, as the worst case for one process, aligned (all three SIPs at once, so the agents contend for the GIL).
    Also in **the lab layout**: the robots on the TCP emulator (``aria-emulator --tcp``, its own process) and
    one process per role (``rhlf run --role server`` and ``--role agent --robot R1/R2/R3``) over Zenoh on
    loopback, as on three onboard PCs and a workstation, except that here they share two cores.
@@ -30,16 +32,18 @@ from rhlf.runtime.lab import run_lab
 from rhlf.runtime.runlog import read_run_csv
 
 
-def latency(gains: str, seconds: float, out: Path) -> dict:
+def latency(gains: str, seconds: float, out: Path, sip_phases: str = "spread") -> dict:
+    tag = f"{gains}-{sip_phases}"
     cfg = lab_config_from_dict({
-        "team": {"name": f"bench-{gains}", "clock": "real"},
+        "team": {"name": f"bench-{tag}", "clock": "real"},
         "scenario": {"file": "switch", "gains": gains},
         "camera": {"source": "emulated"},
         "bus": {"backend": "inprocess"},
-        "robots": {"R1": {"port": f"emu://bench-{gains}-R1", "profile": "amigo-sh"},
-                   "R2": {"port": f"emu://bench-{gains}-R2"}, "R3": {"port": f"emu://bench-{gains}-R3"}},
+        "robots": {"R1": {"port": f"emu://bench-{tag}-R1", "profile": "amigo-sh"},
+                   "R2": {"port": f"emu://bench-{tag}-R2"}, "R3": {"port": f"emu://bench-{tag}-R3"}},
+        "emulator": {"sip_phases": sip_phases},
     })
-    result = run_lab(cfg, "all", out_dir=out / gains, duration_s=seconds)
+    result = run_lab(cfg, "all", out_dir=out / tag, duration_s=seconds)
     return _stats(gains, [read_run_csv(result.log_path)[f] for f in ("R2", "R3")])
 
 
@@ -67,7 +71,7 @@ def latency_lab_layout(gains: str, seconds: float, out: Path) -> dict:
 
     scenario = "switch"
     poses = {"R1": "0.5,1.5,0", "R2": "0,2.5,-1.5707963", "R3": "0.5,0,1.5707963"}
-    emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0",
+    emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0", "--sip-phases", "spread",
                             "--robot", f"amigo-sh:R1@{poses['R1']}", "--robot", f"p3dx-sh:R2@{poses['R2']}",
                             "--robot", f"p3dx-sh:R3@{poses['R3']}"], stdout=subprocess.PIPE, text=True)
     procs = []
@@ -134,9 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        print(f"SIP -> command latency, followers R2 and R3, {args.seconds:g} s real time, three robots:")
+        print(f"SIP -> command latency, followers R2 and R3, {args.seconds:g} s real time, three robots in one "
+              "process, SIP cycles spread over the period as real robots' are:")
         for gains in ("constant", "paper", "fast"):
             print(_line(latency(gains, args.seconds, out)))
+        print("the same with every robot's SIP at the same instant (the worst case for one process):")
+        for gains in ("paper", "fast"):
+            print(_line(latency(gains, args.seconds, out, "aligned")))
         print("the same, lab layout (TCP emulator, server and one agent per robot in their own processes, Zenoh):")
         for gains in ("constant", "paper", "fast"):
             print(_line(latency_lab_layout(gains, args.seconds, out)))

@@ -106,6 +106,25 @@ def test_next_sip_time_and_advancing_exactly_onto_it():
         raw.close()
 
 
+def test_robots_out_of_phase_send_their_sips_at_their_own_instants():
+    """Real robots are switched on at different times: a robot's SIP phase puts its SIPs elsewhere in the cycle."""
+    from aria_link.emulator.firmware import FirmwareSettings
+    specs = [RobotSpec("p3dx-sh", name="a"), RobotSpec("p3dx-sh", name="b", settings=FirmwareSettings(sip_phase_s=0.04))]
+    with Emulator(specs, clock=VirtualClock()) as emu:
+        emu.advance(0.13)
+        a, b = Raw("emu://a"), Raw("emu://b")
+        a.handshake()
+        b.handshake()
+        assert emu["a"].next_sip_s == pytest.approx(0.2) and emu["b"].next_sip_s == pytest.approx(0.14)
+        assert emu.advance_to_next_sip() == pytest.approx(0.14) and len(b.sips()) == 1 and a.sips() == []
+        assert emu.advance_to_next_sip() == pytest.approx(0.2) and len(a.sips()) == 1 and b.sips() == []
+        assert emu.advance_to_next_sip() == pytest.approx(0.24) and len(b.sips()) == 1
+        a.close()
+        b.close()
+    with pytest.raises(ValueError, match=r"sip_phase_s must be in \[0, 0.1\) s"):
+        Emulator([RobotSpec("p3dx-sh", settings=FirmwareSettings(sip_phase_s=0.1))], clock=VirtualClock())
+
+
 def test_byte_counters_both_ways():
     with Emulator([RobotSpec("p3dx-sh", name="a")], clock=VirtualClock()) as emu:
         robot = emu["a"]

@@ -118,3 +118,18 @@ def test_server_without_agents_says_what_it_waits_for(tmp_path):
     assert not runner.is_alive()
     assert "for R1, R2: no state heard yet" in stream.getvalue()
     assert "t = " not in stream.getvalue(), "never started"
+
+
+def test_real_time_emulated_robots_are_out_of_phase_unless_aligned():
+    from aria_link.clock import VirtualClock
+    from rhlf.runtime.config import load_lab_config
+    from rhlf.runtime.lab import _start_emulator
+
+    import dataclasses
+
+    base = load_lab_config(EXAMPLES / "lab-emulated.toml")
+    for how, want in (("spread", [0.0, 1 / 30, 2 / 30]), ("aligned", [0.0, 0.0, 0.0])):
+        cfg = dataclasses.replace(base, emulator_sip_phases=how)
+        with _start_emulator(cfg, list(cfg.robots), VirtualClock()) as emu:
+            got = [emu[cfg.robots[n].port[len("emu://"):]].firmware.settings.sip_phase_s for n in cfg.robots]
+        assert got == pytest.approx(want), how

@@ -124,6 +124,7 @@ def test_defaults_are_loopback_for_zenoh():
     ({"bus__tls_root_ca": "/no/such/ca.pem"}, "bus.tls_root_ca"),
     ({"emulator__faults": {"R9": "corrupt=0.01"}}, "emulator.faults.R9"),
     ({"emulator__faults": {"R2": "explode=1"}}, "emulator.faults.R2"),
+    ({"emulator__sip_phases": "random"}, "emulator.sip_phases"),
     ({"extra": {}}, "extra"),
 ])
 def test_invalid_field_is_named(changes, field):
@@ -160,6 +161,8 @@ def test_plaintext_network_needs_explicit_consent():
 def test_fault_spec_is_passed_on():
     cfg = lab_config_from_dict(_cfg(emulator={"seed": 4, "faults": {"R2": "corrupt=0.01,unplug=1@5"}}))
     assert cfg.emulator_faults == {"R2": "corrupt=0.01,unplug=1@5"} and cfg.emulator_seed == 4
+    assert cfg.emulator_sip_phases == "spread", "real robots' SIP cycles are not in phase"
+    assert lab_config_from_dict(_cfg(emulator={"sip_phases": "aligned"})).emulator_sip_phases == "aligned"
 
 
 def test_leader_file(tmp_path):

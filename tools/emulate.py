@@ -16,7 +16,8 @@ import time
 from typing import Optional, Sequence
 
 from aria_link.emulator import (
-    DEFAULT_PORT, Emulator, FaultSpec, FaultSpecError, FirmwareSettings, MotionNoise, RobotSpec, rectangle,
+    DEFAULT_PORT, SIP_PHASES, Emulator, FaultSpec, FaultSpecError, FirmwareSettings, MotionNoise, RobotSpec,
+    rectangle, sip_phases,
 )
 from aria_link.profiles import BUILTIN_NAMES, ProfileError, load_profile
 
@@ -102,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(seeded by --seed; affects the true pose, not the odometry)")
     ap.add_argument("--encoder-noise", type=float, default=0.0, metavar="STD",
                     help="random encoder error, fraction of each wheel's travel per 10 ms (affects the odometry)")
+    ap.add_argument("--sip-phases", choices=SIP_PHASES, default="spread",
+                    help="spread (default): the robots' SIP cycles evenly out of phase, as robots switched on at "
+                         "different times are; aligned: every robot's SIP at the same instant")
     ap.add_argument("--motors-enabled", action="store_true", help="motors enabled at power-on (default off)")
     ap.add_argument("--no-sonar", action="store_true", help="sonar off at power-on")
     ap.add_argument("--self-check", action="store_true",
@@ -137,12 +141,14 @@ def make_emulator(args: argparse.Namespace, endpoint: Optional[str] = None) -> E
             raise SystemExit(f"aria-emulator: two robots named {s.name!r}")
         names.append(s.name)
     faults = _faults_by_robot(args.faults, names)
+    phases = sip_phases(len(specs), min(s.profile.sip_cycle_s for s in specs), args.sip_phases)
     for i, s in enumerate(specs):
         s.faults = faults.get(s.name)
         if args.slip or args.encoder_noise:
             s.noise = MotionNoise(slip_std=args.slip, encoder_std=args.encoder_noise, seed=args.seed * 1000 + i + 1)
         s.settings = FirmwareSettings(reset_baud=args.reset_baud, watchdog_ms=args.watchdog_ms,
-                                      motors_enabled=args.motors_enabled, sonar_enabled=not args.no_sonar)
+                                      motors_enabled=args.motors_enabled, sonar_enabled=not args.no_sonar,
+                                      sip_phase_s=phases[i])
     walls = list(rectangle(*args.room)) if args.room else []
     walls += [tuple(w) for w in args.wall]
     kind = endpoint or ("tcp" if args.tcp is not None else "pty")

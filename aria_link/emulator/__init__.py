@@ -34,7 +34,7 @@ if _HANDLERS not in _serial.protocol_handler_packages:
 from .channel import Channel, ChannelStats  # noqa: E402
 from .endpoints import Endpoint, InProcessEndpoint, registered_names  # noqa: E402
 from .faults import DirectionFaults, FaultSpec, FaultSpecError, Schedule  # noqa: E402
-from .firmware import Firmware, FirmwareSettings, FirmwareStats, ReceivedCommand  # noqa: E402
+from .firmware import SIP_PHASES, Firmware, FirmwareSettings, FirmwareStats, ReceivedCommand, sip_phases  # noqa: E402
 from .motion import DiffDrive, MotionLimits, MotionNoise  # noqa: E402
 from .pty_endpoint import PtyEndpoint  # noqa: E402
 from .runner import ENDPOINT_KINDS, AdvancingCalls, CycleResult, Emulator, RobotSpec  # noqa: E402
@@ -46,5 +46,5 @@ __all__ = [
     "AdvancingCalls", "Channel", "ChannelStats", "CycleResult", "DEFAULT_PORT", "DiffDrive", "DirectionFaults", "ENDPOINT_KINDS", "EmulatedRobot",
     "Emulator", "Endpoint", "FaultSpec", "FaultSpecError", "Firmware", "FirmwareSettings", "FirmwareStats",
     "InProcessEndpoint", "MotionLimits", "MotionNoise", "PtyEndpoint", "ReceivedCommand", "RobotSpec", "Schedule",
-    "Segment", "TcpEndpoint", "Walls", "World", "rectangle", "registered_names",
+    "SIP_PHASES", "Segment", "TcpEndpoint", "Walls", "World", "rectangle", "registered_names", "sip_phases",
 ]

@@ -64,6 +64,20 @@ class FirmwareSettings:
     watchdog_ms: Optional[int] = None
     #: how many received commands the log keeps (oldest dropped first)
     log_limit: int = 1_000_000
+    #: where in the SIP cycle this robot's SIPs fall, s after its power-on (0 <= phase < the cycle). Real robots
+    #: are switched on at different times, so their SIP cycles are not in phase with each other.
+    sip_phase_s: float = 0.0
+
+
+SIP_PHASES = ("spread", "aligned")
+
+
+def sip_phases(count: int, cycle_s: float, how: str = "spread") -> list[float]:
+    """:attr:`FirmwareSettings.sip_phase_s` for ``count`` robots: ``spread`` evenly over the cycle (s), as robots
+    switched on at different times are, or ``aligned`` (all 0: every robot's SIP at the same instant)."""
+    if how not in SIP_PHASES:
+        raise ValueError(f"SIP phases must be one of {', '.join(SIP_PHASES)}, got {how!r}")
+    return [i * cycle_s / count if how == "spread" else 0.0 for i in range(count)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +150,10 @@ class Firmware:
         self.watchdog_s = (self.settings.watchdog_ms if self.settings.watchdog_ms is not None
                            else profile.firmware_watchdog_ms) / 1000.0
         self.power_on_s = power_on_s
+        phase = self.settings.sip_phase_s
+        if not 0.0 <= phase < self.cycle_s:
+            raise ValueError(f"sip_phase_s must be in [0, {self.cycle_s:g}) s (the SIP cycle), got {phase!r}")
+        self._sip_origin_s = power_on_s + phase
         self._next_sip_k = 0
         self.next_sip_s = math.inf
         self.last_rx_s = power_on_s
@@ -203,9 +221,9 @@ class Firmware:
         self.state = OPEN
         self.sync_step = 0
         self.stats.opens += 1
-        k = math.floor((now - self.power_on_s) / self.cycle_s + TIME_EPS) + 1
+        k = math.floor((now - self._sip_origin_s) / self.cycle_s + TIME_EPS) + 1
         self._next_sip_k = k
-        self.next_sip_s = self.power_on_s + k * self.cycle_s
+        self.next_sip_s = self._sip_origin_s + k * self.cycle_s
         self._last_sonar_s = now
         self._sonar_credit = 0.0
 
@@ -332,7 +350,7 @@ class Firmware:
                 if self.io_mode == 1:
                     self.io_mode = 0
             self._next_sip_k += 1
-            self.next_sip_s = self.power_on_s + self._next_sip_k * self.cycle_s
+            self.next_sip_s = self._sip_origin_s + self._next_sip_k * self.cycle_s
 
     # ------------------------------------------------------------------ output
     def _send(self, frame: bytes) -> None:

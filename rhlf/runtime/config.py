@@ -56,6 +56,8 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
     [emulator]                   # only when some port is emu://
     seed = 1
     faults = { R3 = "corrupt=0.01" }   # optional per-robot fault spec, passed to the emulator
+    sip_phases = "spread"        # real-time runs: the robots' SIP cycles out of phase as real robots' are
+                                 # (default), or "aligned": every SIP at the same instant, the worst case
 """
 from __future__ import annotations
 
@@ -163,6 +165,7 @@ class LabConfig:
     log_dir: str | None = None
     emulator_seed: int = 1
     emulator_faults: Mapping[str, str] = field(default_factory=dict)
+    emulator_sip_phases: str = "spread"
     source: str = ""
     """Where the configuration came from (file path), for messages."""
 
@@ -482,7 +485,10 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         raise ConfigError("camera.source", "the emulated camera sees only emulated robots; use udp with real ones")
     bus = _bus(_table(d, "bus", ""), base)
     emu = _table(d, "emulator", "")
-    _unknown(emu, {"seed", "faults"}, "emulator.")
+    _unknown(emu, {"seed", "faults", "sip_phases"}, "emulator.")
+    phases = emu.get("sip_phases", "spread")
+    if phases not in ("spread", "aligned"):
+        raise ConfigError("emulator.sip_phases", f"must be \"spread\" or \"aligned\", got {phases!r}")
     faults = _table(emu, "faults", "emulator.")
     for rname, spec in faults.items():
         if rname not in robots:
@@ -506,7 +512,8 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
                      error_noise=error_noise, robots=robots,
                      leader_source=leader_source, leader_program=program, camera=camera, bus=bus,
                      stale_after_s=stale, lost_after_s=lost, clock=clock, duration_s=duration, log_dir=log_dir,
-                     emulator_seed=_int(emu, "seed", "emulator.", 1), emulator_faults=dict(faults), source=source)
+                     emulator_seed=_int(emu, "seed", "emulator.", 1), emulator_faults=dict(faults),
+                     emulator_sip_phases=phases, source=source)
 
 
 def load_lab_config(path: str | Path) -> LabConfig:

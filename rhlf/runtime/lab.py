@@ -239,6 +239,20 @@ def _operator_console(server: GroupServer, stream_in: TextIO, stop: threading.Ev
     return th
 
 
+def _start_emulator(cfg: LabConfig, emulated: list[str], clock):
+    """The built-in emulator for the ``emu://`` robots, in real time, SIP phases as configured."""
+    from aria_link.emulator import Emulator, FirmwareSettings, RobotSpec, sip_phases
+    from aria_link.profiles import load_profile
+    profiles = [load_profile(cfg.robots[n].profile or ("amigo-sh" if n == cfg.scenario.group_leader else "p3dx-sh"))
+                for n in emulated]
+    phases = sip_phases(len(emulated), min(p.sip_cycle_s for p in profiles), cfg.emulator_sip_phases)
+    specs = [RobotSpec(prof, name=cfg.robots[n].port[len("emu://"):], faults=cfg.emulator_faults.get(n),
+                       pose=(cfg.scenario.robots[n].x, cfg.scenario.robots[n].y, cfg.scenario.robots[n].theta),
+                       settings=FirmwareSettings(sip_phase_s=phase))
+             for n, prof, phase in zip(emulated, profiles, phases)]
+    return Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
+
+
 def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, duration: float,
                    stream: TextIO | None, stop: threading.Event | None) -> LabResult:
     stop = stop or threading.Event()
@@ -255,12 +269,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
     names = list(cfg.robots) if role == "all" else ([only] if role == "agent" else [])
     try:
         if names and any(cfg.robots[n].emulated for n in names):
-            from aria_link.emulator import Emulator, RobotSpec
-            specs = [RobotSpec(cfg.robots[n].profile or ("amigo-sh" if n == cfg.scenario.group_leader else "p3dx-sh"),
-                               name=cfg.robots[n].port[len("emu://"):], faults=cfg.emulator_faults.get(n),
-                               pose=(cfg.scenario.robots[n].x, cfg.scenario.robots[n].y, cfg.scenario.robots[n].theta))
-                     for n in names if cfg.robots[n].emulated]
-            emulator = Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
+            emulator = _start_emulator(cfg, [n for n in names if cfg.robots[n].emulated], clock)
         if role in ("all", "server"):
             buses.append(make_bus(cfg.server_id))
             server = GroupServer(cfg.server_id, buses[-1], cfg.scenario.schedule, clock.now,
