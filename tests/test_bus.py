@@ -167,3 +167,23 @@ def test_signed_team_rejects_outsider():
     member.publish(_posture())
     assert [m.kind for m in got] == ["posture"]
     assert receiver.stats.rejected == 1
+
+
+def test_hub_decodes_once_per_team_key(monkeypatch):
+    """Endpoints with the same key share one decode; one with another key still judges the message itself."""
+    hub = InProcessHub()
+    team = Codec(b"k")
+    sender, same1, same2, other = (InProcessBus(hub, codec=team), InProcessBus(hub, codec=Codec(b"k")),
+                                   InProcessBus(hub, codec=team), InProcessBus(hub, codec=Codec(b"other")))
+    got = {name: [] for name in ("same1", "same2", "other")}
+    same1.subscribe("posture", got["same1"].append)
+    same2.subscribe("posture", got["same2"].append)
+    other.subscribe("posture", got["other"].append)
+    decodes = []
+    real = Codec.decode
+    monkeypatch.setattr(Codec, "decode", lambda self, data: decodes.append(self.key) or real(self, data))
+    sender.publish(_posture())
+    assert decodes.count(b"k") == 1 and decodes.count(b"other") == 1
+    assert len(got["same1"]) == len(got["same2"]) == 1 and got["other"] == []
+    assert other.stats.rejected == 1 and "bad signature" in next(iter(other.stats.reasons))
+    assert sender.stats.received == same1.stats.received == 1

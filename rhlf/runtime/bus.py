@@ -13,7 +13,8 @@ Use::
     bus.publish(Message("posture", "R1", seq, t, body))
 
 :class:`InProcessHub` delivers synchronously in the publisher's thread, in subscription order, so a
-virtual-clock run is deterministic. It also carries the faults the tests need: ``hub.drop`` takes a predicate
+virtual-clock run is deterministic; it decodes each message once for all endpoints with the same team key, so
+their callbacks share one :class:`Message` and must not modify its body. It also carries the faults the tests need: ``hub.drop`` takes a predicate
 ``(key, data) -> bool`` that silently loses matching messages (e.g. one robot's postures).
 """
 from __future__ import annotations
@@ -87,8 +88,11 @@ class TeamBus:
             self._subs.setdefault(kind, []).append(callback)
 
     def _deliver(self, key: str, data: bytes) -> None:
-        if self.closed:
-            return
+        if not self.closed:
+            self._dispatch(key, self._decoded(key, data))
+
+    def _decoded(self, key: str, data: bytes) -> Message | MessageError:
+        """The valid message under ``key``, or the reason it is not one."""
         try:
             msg = self.codec.decode(data)
             expected = topic_key(self.prefix, msg.kind, msg.sender)
@@ -96,7 +100,15 @@ class TeamBus:
                 raise MessageError(f"{msg.kind} message from {msg.sender!r} arrived under key {key!r}, "
                                    f"expected {expected!r}")
         except MessageError as exc:
-            self._reject(key, str(exc))
+            return exc
+        return msg
+
+    def _dispatch(self, key: str, msg: Message | MessageError) -> None:
+        """Hand a decoded message to its subscribers (or count and log why it was refused)."""
+        if self.closed:
+            return
+        if isinstance(msg, MessageError):
+            self._reject(key, str(msg))
             return
         self.stats.received += 1
         with self._lock:
@@ -157,8 +169,12 @@ class InProcessHub:
             return
         with self._lock:
             targets = [b for b in self._endpoints if b.prefix == prefix]
+        decoded: dict = {}          # one decode per kind of codec (team key): the endpoints share the message
         for b in targets:
-            b._deliver(key, data)
+            codec = (type(b.codec), b.codec.key)
+            if codec not in decoded:
+                decoded[codec] = b._decoded(key, data)
+            b._dispatch(key, decoded[codec])
 
 
 class InProcessBus(TeamBus):
