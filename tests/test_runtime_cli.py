@@ -107,8 +107,11 @@ def test_server_without_agents_says_what_it_waits_for(tmp_path):
     runner = threading.Thread(target=run_lab, args=(cfg, "server"), kwargs={"out_dir": tmp_path, "stream": stream,
                                                                            "stop": stop, "duration_s": 5.0})
     runner.start()
+    import gc
+    frozen_during_run = 0
     try:
         for _ in range(300):
+            frozen_during_run = max(frozen_during_run, gc.get_freeze_count())
             if "waiting" in stream.getvalue():
                 break
             stop.wait(0.1)
@@ -116,6 +119,7 @@ def test_server_without_agents_says_what_it_waits_for(tmp_path):
         stop.set()
         runner.join(30)
     assert not runner.is_alive()
+    assert frozen_during_run > 0 and gc.get_freeze_count() == 0, "startup objects frozen during the run only"
     assert "for R1, R2: no state heard yet" in stream.getvalue()
     assert "t = " not in stream.getvalue(), "never started"
 

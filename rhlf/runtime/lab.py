@@ -22,6 +22,7 @@ computers compare posture times; keep the lab's clocks synchronised (chrony/NTP,
 """
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import signal
@@ -239,6 +240,15 @@ def _operator_console(server: GroupServer, stream_in: TextIO, stop: threading.Ev
     return th
 
 
+def _freeze_startup_objects() -> None:
+    """Collect once, then move every object made so far (modules, profiles, buffers: the bulk of the heap) out
+    of the collector's sight (:func:`gc.freeze`), so that a full collection during the run scans only what the
+    run makes. A full collection of such a process (numpy, scipy, numba, the emulator) was measured at
+    20-170 ms, a control cycle or more; :func:`gc.unfreeze` when the run ends."""
+    gc.collect()
+    gc.freeze()
+
+
 def _start_emulator(cfg: LabConfig, emulated: list[str], clock):
     """The built-in emulator for the ``emu://`` robots, in real time, SIP phases as configured."""
     from aria_link.emulator import Emulator, FirmwareSettings, RobotSpec, sip_phases
@@ -303,6 +313,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                 agents[n] = RobotAgent(n, robot, buses[-1], core, settings, runlog, truth_n,
                                        initial_pose=cfg.scenario.robots[n] if cfg.camera.source == "none" else None)
         report = _progress(stream)
+        _freeze_startup_objects()
         next_step = clock.now()
         while not stop.is_set():
             if server is not None:
@@ -327,6 +338,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
     except KeyboardInterrupt:
         log.warning("interrupted: stopping every robot")
     finally:
+        gc.unfreeze()
         if server is not None:
             server.command("stop", "*")
         for a in agents.values():
