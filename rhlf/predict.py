@@ -191,6 +191,18 @@ def cost_to_go(ex, ey, eth, k_x, k_y, k_theta, v_d: float, q=(1.0, 1.0, 1.0), vd
 
 
 
+def _desired_motion(vd_seq: np.ndarray, wd_seq: np.ndarray, dt: float, increments: np.ndarray | None):
+    """The desired posture's motion over each period in its own frame at the period's start: (Δx, Δy, Δθ) arrays
+    (m, m, rad), the given ``increments`` (N, 3) or else arcs of (v_d, ω_d) held for dt (s)."""
+    if increments is not None:
+        inc = np.asarray(increments, float)
+        return inc[:, 0], inc[:, 1], inc[:, 2]
+    hd = wd_seq * (0.5 * dt)
+    sh = np.sin(hd)
+    ld = vd_seq * dt * np.divide(sh, hd, out=np.ones_like(hd), where=hd != 0.0)     # chord: v dt sinc(hd)
+    return ld * np.cos(hd), ld * sh, wd_seq * dt
+
+
 BACKENDS = ("auto", "numpy", "numba")
 
 
@@ -299,18 +311,7 @@ class SampledPredictor:
         rsrc, ad = self._rsrc[..., 0], self._adsrc[:, 0]
         rsrc[0] = vd_seq
         rsrc[1] = wd_seq
-        if increments is None:
-            hd = wd_seq * (0.5 * dt)
-            sh = np.sin(hd)
-            ld = vd_seq * dt * np.divide(sh, hd, out=np.ones_like(hd), where=hd != 0.0)     # sinc(hd)
-            np.multiply(ld, np.cos(hd), ad.real)
-            np.multiply(ld, sh, ad.imag)
-            np.multiply(wd_seq, dt, rsrc[2])
-        else:
-            inc = np.asarray(increments, float)
-            ad.real = inc[:, 0]
-            ad.imag = inc[:, 1]
-            rsrc[2] = inc[:, 2]
+        ad.real, ad.imag, rsrc[2] = _desired_motion(vd_seq, wd_seq, dt, increments)
         self._rtab[...] = self._rsrc                      # one broadcast each over the candidates
         self._ad[...] = self._adsrc
         lim = self.limits
@@ -331,14 +332,7 @@ class SampledPredictor:
     def _costs_compiled(self, e0, vd_seq, wd_seq, v_prev, w_prev, increments, vd_last) -> np.ndarray:
         """:meth:`costs` by the compiled kernel of :mod:`rhlf.predict_jit`."""
         dt = self.dt
-        if increments is None:
-            hd = wd_seq * (0.5 * dt)
-            sh = np.sin(hd)
-            ld = vd_seq * dt * np.divide(sh, hd, out=np.ones_like(hd), where=hd != 0.0)     # sinc(hd)
-            adx, ady, dth = ld * np.cos(hd), ld * sh, wd_seq * dt
-        else:
-            inc = np.asarray(increments, float)
-            adx, ady, dth = (np.ascontiguousarray(inc[:, i]) for i in range(3))
+        adx, ady, dth = (np.ascontiguousarray(a) for a in _desired_motion(vd_seq, wd_seq, dt, increments))
         e = np.array([float(e0[0]), float(e0[1]), float(e0[2])])
         ctg = self.weights.cost_to_go
         out, end = self._kout, self._kend

@@ -14,8 +14,9 @@ Use::
 
 :class:`InProcessHub` delivers synchronously in the publisher's thread, in subscription order, so a
 virtual-clock run is deterministic; it decodes each message once for all endpoints with the same team key, so
-their callbacks share one :class:`Message` and must not modify its body. It also carries the faults the tests need: ``hub.drop`` takes a predicate
-``(key, data) -> bool`` that silently loses matching messages (e.g. one robot's postures).
+their callbacks share one :class:`Message` and must not modify its body. It also carries the faults the tests
+need: ``hub.drop`` takes a predicate ``(key, data) -> bool`` that silently loses matching messages (e.g. one
+robot's postures).
 """
 from __future__ import annotations
 

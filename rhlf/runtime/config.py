@@ -486,9 +486,10 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
     bus = _bus(_table(d, "bus", ""), base)
     emu = _table(d, "emulator", "")
     _unknown(emu, {"seed", "faults", "sip_phases"}, "emulator.")
+    from aria_link.emulator.firmware import SIP_PHASES
     phases = emu.get("sip_phases", "spread")
-    if phases not in ("spread", "aligned"):
-        raise ConfigError("emulator.sip_phases", f"must be \"spread\" or \"aligned\", got {phases!r}")
+    if phases not in SIP_PHASES:
+        raise ConfigError("emulator.sip_phases", f"must be one of {', '.join(SIP_PHASES)}; got {phases!r}")
     faults = _table(emu, "faults", "emulator.")
     for rname, spec in faults.items():
         if rname not in robots:
