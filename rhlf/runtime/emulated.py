@@ -28,8 +28,7 @@ from typing import Callable, Mapping
 
 from aria_link.clock import VirtualClock
 from aria_link.client.robot import Robot
-from aria_link.emulator import Emulator, FirmwareSettings, RobotSpec
-from aria_link.emulator.camera import CeilingCamera, FieldOfView
+from aria_link.emulator import Emulator
 
 from rhlf.control.law import Limits
 from rhlf.control.geometry import BearingFrame
@@ -37,11 +36,12 @@ from rhlf.formation.leader import LeaderProgram
 from rhlf.formation.scenario import Scenario
 
 from .agent import AgentSettings, RobotAgent, make_core
+from .assembly import camera_poll, emulated_camera, emulated_robots
 from .bus import InProcessBus, InProcessHub, TeamBus
 from .calibration_store import CalibrationSettings
 from .limits import robot_limits
 from .runlog import RunLog
-from .server import Fix, GroupServer
+from .server import GroupServer
 from .signals import signal_of, signals_deferred
 
 log = logging.getLogger(__name__)
@@ -133,19 +133,13 @@ class EmulatedTeam:
         self.runlog = runlog
         self.clock = VirtualClock()
         prefix = f"rhlf{next(_instance)}-{id(self):x}-"
-        specs = []
-        for name, pose in scenario.robots.items():
-            profile = s.profiles.get(name, "amigo-sh" if name == scenario.group_leader else "p3dx-sh")
-            specs.append(RobotSpec(profile, name=name, pose=(pose.x, pose.y, pose.theta), faults=s.faults.get(name),
-                                   settings=FirmwareSettings(serial_number=f"EMU-{name}")))
+        specs = emulated_robots(scenario, list(scenario.robots), s.profiles, s.faults)
         self.emulator = Emulator(specs, "inproc", clock=self.clock, seed=s.seed, inproc_prefix=prefix)
         if s.camera.kind not in ("emulated", "vision"):
             raise ValueError(f"camera kind must be 'emulated' or 'vision', got {s.camera.kind!r}")
-        self.camera = CeilingCamera(self.emulator.true_poses, clock=self.clock.now,
-                                    field_of_view=FieldOfView(-100.0, 100.0, -100.0, 100.0),
-                                    frame_rate_hz=s.camera.frame_rate_hz, latency_s=s.camera.latency_s,
-                                    noise_std_m=s.camera.noise_std_m, noise_std_rad=s.camera.noise_std_rad,
-                                    outlier_fraction=s.camera.outlier_fraction, seed=s.camera.seed)
+        c = s.camera
+        self.camera = emulated_camera(self.emulator.true_poses, self.clock.now, c.frame_rate_hz, c.latency_s,
+                                      c.noise_std_m, c.noise_std_rad, c.seed, c.outlier_fraction)
         self.hub = InProcessHub()
         self._bus = bus_factory or (lambda _name: InProcessBus(self.hub))
         self.buses: list[TeamBus] = []
@@ -153,8 +147,7 @@ class EmulatedTeam:
         if s.camera.kind == "vision":
             from .camera_station import FixPublisher
             from .vision_camera import VisionCameras
-            profiles = {name: spec.profile if isinstance(spec.profile, str) else "" for name, spec in
-                        zip(scenario.robots, specs)}
+            profiles = {name: spec.profile for name, spec in zip(scenario.robots, specs)}
             self.vision = VisionCameras(scenario, profiles, FixPublisher(self._new_bus, team_clock=self.clock.now),
                                         self.emulator.true_poses, self.emulator.true_velocities,
                                         s.camera.frame_rate_hz, s.camera.latency_s, s.camera.seed,
@@ -176,7 +169,7 @@ class EmulatedTeam:
     def _new_server(self, epoch: str | None = None) -> GroupServer:
         return GroupServer(self.server_id, self._new_bus(self.server_id), self.scenario.schedule, self.clock.now,
                            lost_after_s=self.settings.lost_after_s,
-                           camera_poll=self._camera_fixes if self.vision is None else None,
+                           camera_poll=camera_poll(self.camera) if self.vision is None else None,
                            start_delay_s=self.scenario.dt, epoch=epoch)
 
     def kill_server(self) -> None:
@@ -196,10 +189,6 @@ class EmulatedTeam:
         bus = self._bus(name)
         self.buses.append(bus)
         return bus
-
-    def _camera_fixes(self, now: float) -> list[Fix]:
-        return [Fix(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, f.std_m, f.std_rad)
-                for f in self.camera.poll(now)]
 
     def _connect(self) -> None:
         """Open every robot's client while the virtual clock moves (the handshake needs the robot's replies)."""

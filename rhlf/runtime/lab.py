@@ -47,6 +47,7 @@ from rhlf.control.law import Limits
 from rhlf.formation.leader import LeaderProgram
 
 from .agent import AgentSettings, RobotAgent, make_core
+from .assembly import camera_poll, emulated_camera, emulated_robots
 from .bus import InProcessBus, InProcessHub, TeamBus
 from .config import LabConfig
 from .demo import write_summary
@@ -223,12 +224,8 @@ def _camera_source(cfg: LabConfig, server: GroupServer, truth=None, clock=None):
         rx.start()
         return None, rx.stop
     if c.source == "emulated":
-        from aria_link.emulator.camera import CeilingCamera, FieldOfView
-        cam = CeilingCamera(truth, clock=clock.now, field_of_view=FieldOfView(-100, 100, -100, 100),
-                            frame_rate_hz=c.frame_rate_hz, latency_s=c.latency_s, noise_std_m=c.noise_std_m,
-                            noise_std_rad=c.noise_std_rad, seed=c.seed)
-        return (lambda now: [Fix(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, f.std_m, f.std_rad)
-                             for f in cam.poll(now)]), (lambda: None)
+        cam = emulated_camera(truth, clock.now, c.frame_rate_hz, c.latency_s, c.noise_std_m, c.noise_std_rad, c.seed)
+        return camera_poll(cam), (lambda: None)
     return None, (lambda: None)
 
 
@@ -281,15 +278,10 @@ def _freeze_startup_objects() -> None:
 
 def _start_emulator(cfg: LabConfig, emulated: list[str], clock):
     """The built-in emulator for the ``emu://`` robots, in real time, SIP phases as configured."""
-    from aria_link.emulator import Emulator, FirmwareSettings, RobotSpec, sip_phases
-    from aria_link.profiles import load_profile
-    profiles = [load_profile(cfg.robots[n].profile or ("amigo-sh" if n == cfg.scenario.group_leader else "p3dx-sh"))
-                for n in emulated]
-    phases = sip_phases(len(emulated), min(p.sip_cycle_s for p in profiles), cfg.emulator_sip_phases)
-    specs = [RobotSpec(prof, name=cfg.robots[n].port[len("emu://"):], faults=cfg.emulator_faults.get(n),
-                       pose=(cfg.scenario.robots[n].x, cfg.scenario.robots[n].y, cfg.scenario.robots[n].theta),
-                       settings=FirmwareSettings(sip_phase_s=phase, serial_number=f"EMU-{n}"))
-             for n, prof, phase in zip(emulated, profiles, phases)]
+    from aria_link.emulator import Emulator
+    specs = emulated_robots(cfg.scenario, emulated, {n: cfg.robots[n].profile for n in emulated},
+                            cfg.emulator_faults, {n: cfg.robots[n].port[len("emu://"):] for n in emulated},
+                            cfg.emulator_sip_phases)
     return Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
 
 
