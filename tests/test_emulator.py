@@ -12,7 +12,7 @@ import pytest
 import serial
 
 from aria_link.clock import VirtualClock
-from aria_link.emulator import Emulator, FirmwareSettings, MotionNoise, RobotSpec, rectangle
+from aria_link.emulator import NOISELESS, Emulator, FirmwareSettings, MotionNoise, RobotSpec, rectangle
 from aria_link.emulator.camera import CeilingCamera
 from aria_link.profiles import load_profile
 from aria_link.protocol import (
@@ -444,7 +444,7 @@ def run_packets(emu, raw, seconds):
 
 def test_sonar_ranges_to_walls():
     walls = rectangle(-2.0, -1.0, 3.0, 1.5)
-    with Emulator([RobotSpec("p3dx-sh", name="sonar")], clock=VirtualClock(), walls=walls) as emu:
+    with Emulator([RobotSpec("p3dx-sh", name="sonar")], clock=VirtualClock(), walls=walls, sonar=NOISELESS) as emu:
         raw = Raw("emu://sonar")
         raw.handshake()
         readings: dict[int, int] = {}
@@ -453,8 +453,9 @@ def test_sonar_ranges_to_walls():
             readings.update(dict(sip.sonar))
         assert sorted(readings) == list(range(16))  # every disc fired within a second
         p = raw.profile.sonars
-        # sonar 3 looks forward (10 deg) from (0.166, 0.027): the wall x = 3 is 2.834 m / cos(10 deg) away
-        assert readings[3] == pytest.approx((3.0 - p[3].x) / math.cos(p[3].th) * 1000, abs=1.5)
+        # sonar 3 looks forward (10 deg) from (0.166, 0.027): the wall x = 3's nearest point, 2.834 m straight
+        # ahead, is inside its 30 deg cone
+        assert readings[3] == pytest.approx((3.0 - p[3].x) * 1000, abs=1.5)
         # sonar 0 looks left (90 deg) from y = 0.136 to the wall y = 1.5
         assert readings[0] == pytest.approx((1.5 - p[0].y) * 1000, abs=1.5)
         raw.send(C.SONAR, 0)

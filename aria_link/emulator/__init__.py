@@ -42,11 +42,12 @@ from .motion import DiffDrive, MotionLimits, MotionNoise  # noqa: E402
 from .pty_endpoint import PtyEndpoint  # noqa: E402
 from .runner import ENDPOINT_KINDS, AdvancingCalls, CycleResult, Emulator, RobotSpec  # noqa: E402
 from .tcp_endpoint import DEFAULT_PORT, TcpEndpoint  # noqa: E402
+from .sonar import NOISELESS, SonarModel, sonar_range  # noqa: E402
 from .walls import Segment, Walls, rectangle  # noqa: E402
-from .world import EmulatedRobot, World  # noqa: E402
+from .world import Contact, EmulatedRobot, World  # noqa: E402
 
 __all__ = [
-    "AdvancingCalls", "Channel", "ChannelStats", "CycleResult", "DEFAULT_PORT", "DiffDrive", "DirectionFaults", "ENDPOINT_KINDS", "EmulatedRobot",
+    "AdvancingCalls", "Channel", "Contact", "NOISELESS", "SonarModel", "sonar_range", "ChannelStats", "CycleResult", "DEFAULT_PORT", "DiffDrive", "DirectionFaults", "ENDPOINT_KINDS", "EmulatedRobot",
     "Emulator", "Endpoint", "FaultSpec", "FaultSpecError", "Firmware", "FirmwareSettings", "FirmwareStats",
     "InProcessEndpoint", "MotionLimits", "MotionNoise", "PERSONALITIES", "PtyEndpoint", "ReceivedCommand", "RobotSpec", "Schedule",
     "SIMULATOR_IDENTITY", "SIP_PHASES", "Segment", "TcpEndpoint", "Walls", "World", "rectangle", "registered_names", "sip_phases",

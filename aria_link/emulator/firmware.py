@@ -42,7 +42,7 @@ from ..protocol import (
     SipFlags, SyncReply, decode_command,
 )
 from .motion import DiffDrive
-from .walls import SONAR_MAX_RANGE_M, Walls
+from .walls import SONAR_MAX_RANGE_M
 
 #: Tolerance when comparing event times (s).
 TIME_EPS = 1e-9
@@ -151,7 +151,8 @@ class Firmware:
     """
 
     def __init__(self, profile: RobotProfile, body: DiffDrive, name: str, send: Callable[[bytes], None],
-                 settings: FirmwareSettings | None = None, walls: Walls | None = None,
+                 settings: FirmwareSettings | None = None,
+                 sonar: Callable[[float, float, float], float] | None = None,
                  power_on_s: float = 0.0, hang_up: Callable[[], None] | None = None) -> None:
         self.profile = profile
         self.body = body
@@ -164,7 +165,8 @@ class Firmware:
         self.robot_name = SIMULATOR_IDENTITY[0] if self.simulator else (self.settings.name or name)
         self._hang_up_client = hang_up
         self._hung_up = False
-        self.walls = walls
+        #: ``sonar(x, y, th) -> range m`` of a transducer at a world pose (the world's echoes); None: no echoes
+        self.sonar = sonar
         self._send_raw = send
         self.parser = PacketParser()
         self.stats = FirmwareStats()
@@ -415,7 +417,8 @@ class Firmware:
         """The SIP describing the robot at ``now`` (s), in wire units."""
         p, b, s = self.profile, self.body, self.settings
         pos_unit, vel_unit = p.position_unit_m, p.velocity_unit_mps
-        stall = 0x0101 if b.stalled else 0
+        stalled = b.stalled or b.contact
+        stall = 0x0101 if stalled else 0
         if b.stalled and b.v > 0 and p.front_bumpers:
             stall |= ((1 << p.num_front_bumpers) - 1) << 9
         elif b.stalled and b.v < 0 and p.rear_bumpers:
@@ -470,10 +473,10 @@ class Firmware:
                 self._bank_pos[bank_i] = (self._bank_pos[bank_i] + 1) % len(bank)
                 pose = self.profile.sonars[num] if num < len(self.profile.sonars) else None
                 rng_m = SONAR_MAX_RANGE_M
-                if pose is not None and self.walls:
+                if pose is not None and self.sonar is not None:
                     sx = b.x + cos_t * pose.x - sin_t * pose.y
                     sy = b.y + sin_t * pose.x + cos_t * pose.y
-                    rng_m = self.walls.ray(sx, sy, b.th + pose.th)
+                    rng_m = self.sonar(sx, sy, b.th + pose.th)
                 out.append((num, min(65535, int(round(rng_m / unit)))))
         return tuple(out)
 

@@ -157,6 +157,8 @@ class DiffDrive:
         self.left_mps = self.right_mps = 0.0
         self.enabled = False
         self.stalled = False
+        #: touching another robot or a wall (the world sets and clears it; the stall bits show it)
+        self.contact = False
         self.trans_mode = "vel"  # "vel" | "move"
         self.rot_mode = "vel"  # "vel" | "head"
         self.v_target = 0.0

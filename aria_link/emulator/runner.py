@@ -68,6 +68,7 @@ from .ioloop import MAX_WAIT_S, IoLoop
 from .motion import MotionNoise
 from .pty_endpoint import PtyEndpoint
 from .tcp_endpoint import DEFAULT_PORT, TcpEndpoint
+from .sonar import SonarModel
 from .walls import Segment
 from .world import EmulatedRobot, World
 
@@ -148,7 +149,8 @@ class Emulator:
                  endpoint: Union[str, Sequence[str]] = "inproc", *, clock: RealClock | VirtualClock | None = None,
                  faults: Union[FaultSpec, str, None] = None, seed: int = 0, walls: Iterable[Segment | Sequence[float]] = (),
                  tcp_host: str = "127.0.0.1", tcp_port: int = DEFAULT_PORT, link_dir: Optional[str] = None,
-                 inproc_prefix: str = "", baud_sensitive: bool = False, start: bool = True) -> None:
+                 inproc_prefix: str = "", baud_sensitive: bool = False, start: bool = True,
+                 sonar: SonarModel | None = None) -> None:
         specs = [r if isinstance(r, RobotSpec) else RobotSpec(r) for r in robots]
         kinds = [endpoint] * len(specs) if isinstance(endpoint, str) else list(endpoint)
         if len(kinds) != len(specs):
@@ -156,7 +158,7 @@ class Emulator:
         for k in kinds:
             if k not in ENDPOINT_KINDS:
                 raise ValueError(f"unknown endpoint kind {k!r}: use one of {', '.join(ENDPOINT_KINDS)}")
-        self.world = World(clock, walls, seed)
+        self.world = World(clock, walls, seed, sonar)
         self.clock = self.world.clock
         default_faults = FaultSpec.parse(faults) if isinstance(faults, str) else faults
         self._loop: Optional[IoLoop] = None

@@ -23,6 +23,7 @@ import math
 import random
 import threading
 import time
+from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping, Optional, Sequence
 
 from ..clock import RealClock, VirtualClock
@@ -32,7 +33,20 @@ from .endpoints import Endpoint
 from .faults import FaultSpec
 from .firmware import TIME_EPS, Firmware, FirmwareSettings, ReceivedCommand
 from .motion import DiffDrive, MotionNoise
+from .sonar import SonarModel, sonar_range
 from .walls import Segment, Walls
+
+#: Two bodies (or a body and a wall) that touched stay in contact until they are this far apart (m).
+CONTACT_RELEASE_M = 0.01
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A robot touched something at time ``t`` (s): ``other`` is another robot's name or ``"wall"``."""
+
+    t: float
+    robot: str
+    other: str
 
 
 class EmulatedRobot:
@@ -48,12 +62,11 @@ class EmulatedRobot:
         self.name = name
         self.profile = profile
         self.body = DiffDrive(profile, pose, noise)
-        if world.walls:
-            self.body.collides = world.walls.collides
         self.start_pose = pose
         self.t = world.clock.now()
         self.channel = Channel(name, self._receive, world.clock.now, faults, seed)
-        self.firmware = Firmware(profile, self.body, name, self.channel.to_client, settings, world.walls,
+        self.sonar_rng = random.Random(f"aria-emu-sonar:{seed}:{name}")
+        self.firmware = Firmware(profile, self.body, name, self.channel.to_client, settings, self._sonar_range,
                                  power_on_s=self.t, hang_up=self.channel.hang_up)
         self.channel.robot_baud = lambda: self.firmware.baud
         self.channel.on_client_left = self._client_left
@@ -158,6 +171,26 @@ class EmulatedRobot:
             ch.pump(now)
             fw.on_time(now)
 
+    def _sonar_range(self, x: float, y: float, th: float) -> float:
+        """One transducer's reading (m) at (x, y) facing ``th`` (world frame): walls and the other robots."""
+        w = self.world
+        bodies = [(r.body.x, r.body.y, r.body.radius_m) for r in w.robots.values() if r is not self]
+        return sonar_range(w.sonar, x, y, th, w.walls.segments, bodies, self.sonar_rng)
+
+    def _blocked(self, x: float, y: float, radius: float) -> bool:
+        """The motion model's collision test: does this robot's disc at (x, y) (m) touch a wall or another
+        robot? A new touch is a contact (:attr:`World.contacts`)."""
+        w = self.world
+        hit = False
+        if w.walls and w.walls.collides(x, y, radius):
+            w._touch(self, None)
+            hit = True
+        for other in w.robots.values():
+            if other is not self and math.hypot(other.body.x - x, other.body.y - y) < radius + other.body.radius_m:
+                w._touch(self, other)
+                hit = True
+        return hit
+
     def _receive(self, data: bytes, now: float) -> None:
         # called by the channel with the world lock held
         self.advance_to(now)
@@ -179,10 +212,16 @@ class World:
     """
 
     def __init__(self, clock: RealClock | VirtualClock | None = None,
-                 walls: Iterable[Segment | Sequence[float]] = (), seed: int = 0) -> None:
+                 walls: Iterable[Segment | Sequence[float]] = (), seed: int = 0,
+                 sonar: SonarModel | None = None) -> None:
         self.clock = clock or RealClock()
         self.walls = Walls(walls)
         self.seed = seed
+        #: the sonar physics of every robot (cone, grazing incidence, seeded range noise)
+        self.sonar = sonar or SonarModel()
+        #: every contact (a robot touching a wall or another robot), oldest first
+        self.contact_log: list[Contact] = []
+        self._touching: set[tuple[str, str]] = set()
         self.lock = threading.RLock()
         self._cond = threading.Condition(self.lock)
         self.robots: dict[str, EmulatedRobot] = {}
@@ -220,7 +259,52 @@ class World:
                 noise = MotionNoise(noise.slip_std, noise.slip_bias, noise.encoder_std, seed=seed)
             robot = EmulatedRobot(self, name, prof, pose, noise, settings, faults, self.seed)
             self.robots[name] = robot
+            if self.walls or len(self.robots) > 1:      # without anything to touch, the motion model runs free
+                for r in self.robots.values():
+                    r.body.collides = r._blocked
             return robot
+
+    # ------------------------------------------------------------------ contacts
+    @property
+    def contacts(self) -> int:
+        """How many times a robot touched a wall or another robot (a touch between two robots counts once)."""
+        with self.lock:
+            return len(self.contact_log)
+
+    def _touch(self, robot: EmulatedRobot, other: Optional[EmulatedRobot]) -> None:
+        """Called under the lock when ``robot``'s move is blocked by ``other`` (None: a wall). A new touch is
+        logged and stops both robots (velocities zeroed; their stall bits are set while they touch)."""
+        key = (robot.name, "wall") if other is None else tuple(sorted((robot.name, other.name)))
+        robot.body.contact = True
+        if other is not None:
+            other.body.contact = True
+        if key in self._touching:
+            return
+        self._touching.add(key)
+        self.contact_log.append(Contact(self.clock.now(), robot.name, "wall" if other is None else other.name))
+        for r in (robot, other):
+            if r is not None:
+                r.body.v = r.body.w = 0.0
+
+    def _release_contacts(self) -> None:
+        """Forget the touches of bodies that have moved apart; clear their contact flags."""
+        for key in list(self._touching):
+            a = self.robots[key[0]].body
+            if key[1] == "wall" and "wall" not in self.robots:
+                gap = self.walls.distance(a.x, a.y) - a.radius_m
+                bodies = [a]
+            else:
+                b = self.robots[key[1]].body
+                gap = math.hypot(a.x - b.x, a.y - b.y) - a.radius_m - b.radius_m
+                bodies = [a, b]
+            if gap > CONTACT_RELEASE_M:
+                self._touching.discard(key)
+                for body in bodies:
+                    body.contact = False
+        for key in self._touching:           # still touching something else
+            for name in key:
+                if name in self.robots:
+                    self.robots[name].body.contact = True
 
     def __getitem__(self, name: str) -> EmulatedRobot:
         return self.robots[name]
@@ -241,6 +325,8 @@ class World:
         with self.lock:
             for r in self.robots.values():
                 r.advance_to(t)
+            if self._touching:
+                self._release_contacts()
 
     def advance(self, dt: float) -> float:
         """Virtual clock only: move time forward by ``dt`` s, event by event; returns the new time."""
@@ -299,4 +385,4 @@ class World:
                 self._cond.wait(min(left, 0.5))
 
 
-__all__ = ["EmulatedRobot", "World"]
+__all__ = ["Contact", "EmulatedRobot", "World"]
