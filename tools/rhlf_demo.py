@@ -7,7 +7,7 @@ import sys
 import time
 from signal import Signals
 
-from rhlf.runtime.demo import format_report, paper_experiments, run_demo
+from rhlf.runtime.demo import format_report, paper_experiments, run_demo, scenario_experiment
 from rhlf.runtime.signals import exit_status, signal_of, stop_signals
 
 from .common import output_folder, seconds
@@ -36,6 +36,9 @@ def register(subparsers) -> None:
                    help="emulated (default): the emulated camera's noisy true poses; vision: synthetic ceiling-camera "
                         "images of the emulated world through the marker detector (needs the vision extra; renders "
                         "in real computing time, so slower)")
+    p.add_argument("--scenario", default=None, metavar="FILE",
+                   help="run this scenario file (any number of robots, its profiles and walls) with --gains instead "
+                        "of the paper's experiments")
     p.add_argument("--no-plots", action="store_true", help="do not draw figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("-v", "--verbose", action="store_true", help="log what the agents and the server do")
@@ -54,15 +57,22 @@ def run(args: argparse.Namespace) -> int:
             import cv2  # noqa: F401
         except ImportError:
             raise UsageError("--camera vision needs OpenCV 5: pip install -e '.[vision]'") from None
+    experiments = None
+    if args.scenario is not None:
+        try:
+            experiments = [scenario_experiment(args.scenario, args.gains)]
+        except FileNotFoundError as exc:
+            raise UsageError(f"--scenario: {exc}") from None
     out = output_folder(args.out, "--out")
-    names = ", ".join(f"{e.key} ({e.scenario}, {e.gains})" for e in paper_experiments(args.gains) if e.key in keys)
+    chosen = experiments or [e for e in paper_experiments(args.gains) if e.key in keys]
+    names = ", ".join(f"{e.key} ({e.scenario}, {e.gains})" for e in chosen)
     print(f"rhlf demo: experiments {names}, {args.camera} camera; output in {out}", file=sys.stderr)
     t0 = time.perf_counter()
     results = []
     with stop_signals() as watch:
         try:
             results = run_demo(out, args.gains, args.duration, keys, plots=not args.no_plots,
-                               stream=None if args.quiet else sys.stderr, camera=args.camera)
+                               stream=None if args.quiet else sys.stderr, camera=args.camera, experiments=experiments)
         except KeyboardInterrupt as exc:    # SIGINT, SIGTERM, SIGHUP, SIGQUIT: the robots are stopped by now
             signum = watch.signum or signal_of(exc)
             print(f"\nrhlf demo: stopped by {Signals(signum).name}; every robot stopped; logs so far are in {out}",

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Mapping
@@ -18,7 +18,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from rhlf.formation.graph import FormationError, Schedule, ScheduleEntry, formation_from_dict
+from rhlf.formation.graph import Formation, FormationError, Schedule, ScheduleEntry, formation_from_dict
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.formation.leader import LeaderProgram
 
@@ -32,9 +32,28 @@ class Phase:
     t1: float
 
 
+#: A wall of the scenario's world: a segment (x0, y0, x1, y1), world frame, m.
+Wall = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class NarrowSwitch:
+    """The group server's switch to a column where the formation cannot keep its shape (see
+    :mod:`rhlf.formation.narrow`): the column formation's name, how long (s) a report of a passage too narrow
+    must hold before the team switches (``enter_s``), how long every robot must report room enough before it
+    switches back (``leave_s``), and the smooth transition of each switch (s)."""
+
+    formation: str
+    enter_s: float = 0.5
+    leave_s: float = 5.0
+    transition_s: float = 6.0
+
+
 @dataclass(frozen=True)
 class Scenario:
-    """A complete run: robots (ordered, initial poses), leader program, schedule, phases, dt and duration (s)."""
+    """A complete run: robots (ordered, initial poses), leader program, schedule, phases, dt and duration (s);
+    optionally the world's walls (segments, m), each robot's profile name and the switch to a column in
+    narrow passages."""
 
     name: str
     robots: Mapping[str, Pose]
@@ -46,6 +65,12 @@ class Scenario:
     duration: float = 60.0
     bearing: BearingFrame = BearingFrame.LEADER
     description: str = ""
+    walls: tuple[Wall, ...] = ()
+    profiles: Mapping[str, str] = field(default_factory=dict)
+    """Robot name -> robot profile (``amigo-sh``, ``p3dx-sh``...); robots not named take the runtime's default."""
+    narrow: NarrowSwitch | None = None
+    formations: Mapping[str, Formation] = field(default_factory=dict)
+    """Every formation of the file by name (the schedule's and the narrow-passage column)."""
 
     @property
     def followers(self) -> tuple[str, ...]:
@@ -77,16 +102,64 @@ def _robots_from_dict(d: Mapping) -> dict[str, Pose]:
     return robots
 
 
+def _profiles_from_dict(d: Mapping) -> dict[str, str]:
+    return {name: str(r["profile"]) for name, r in d["robots"].items() if "profile" in r}
+
+
+def walls_from_list(items) -> tuple[Wall, ...]:
+    """Walls from a TOML list of ``[x0, y0, x1, y1]`` (m, world frame); a clear error names a bad one."""
+    walls = []
+    for i, w in enumerate(items):
+        try:
+            seg = tuple(float(v) for v in w)
+        except (TypeError, ValueError):
+            seg = ()
+        if len(seg) != 4 or not all(math.isfinite(v) for v in seg):
+            raise FormationError(f"walls[{i}] must be [x0, y0, x1, y1] in m, got {w!r}")
+        if seg[:2] == seg[2:]:
+            raise FormationError(f"walls[{i}] has no length: both ends at ({seg[0]}, {seg[1]})")
+        walls.append(seg)
+    return tuple(walls)
+
+
+def _narrow_from_dict(d: Mapping, formations: Mapping[str, Formation]) -> NarrowSwitch | None:
+    n = d.get("narrow")
+    if n is None:
+        return None
+    unknown = set(n) - {"formation", "enter_s", "leave_s", "transition_s"}
+    if unknown:
+        raise FormationError(f"narrow: unknown keys {sorted(unknown)}")
+    name = str(n.get("formation", ""))
+    if name not in formations:
+        raise FormationError(f"narrow.formation must name one of the formations {sorted(formations)}, got {name!r}")
+    sw = NarrowSwitch(name, float(n.get("enter_s", 0.5)), float(n.get("leave_s", 5.0)),
+                      float(n.get("transition_s", 6.0)))
+    if min(sw.enter_s, sw.leave_s, sw.transition_s) < 0.0:
+        raise FormationError(f"narrow: enter_s, leave_s and transition_s must be >= 0 s, got {dict(n)}")
+    return sw
+
+
 def schedule_from_dict(d: Mapping) -> Schedule:
     """The formations and schedule of a parsed TOML document (keys ``robots``, ``group_leader``,
     ``formations``, ``schedule``; see ``rhlf/formation/scenarios/switch.toml``). Robot order is the ``robots`` order.
     Warns (:class:`rhlf.formation.graph.NearSingularWarning`) when the schedule drives an SSOS follower through
     near-singular geometry."""
+    return _schedule(d, formations_from_dict(d))
+
+
+def formations_from_dict(d: Mapping) -> dict[str, Formation]:
+    """Every formation of a parsed TOML document by name, validated."""
     try:
         order = tuple(d["robots"])
         group_leader = str(d.get("group_leader", order[0]))
-        formations = {fname: formation_from_dict(fname, table, order, group_leader)
-                      for fname, table in d["formations"].items()}
+        return {fname: formation_from_dict(fname, table, order, group_leader)
+                for fname, table in d["formations"].items()}
+    except KeyError as exc:
+        raise FormationError(f"formation file lacks key {exc}") from None
+
+
+def _schedule(d: Mapping, formations: Mapping[str, Formation]) -> Schedule:
+    try:
         entries = []
         for s in d["schedule"]:
             if s["formation"] not in formations:
@@ -109,13 +182,16 @@ def scenario_from_dict(d: Mapping) -> Scenario:
     """Build a scenario from a parsed TOML document (see ``rhlf/formation/scenarios/switch.toml``)."""
     try:
         robots = _robots_from_dict(d)
-        schedule = schedule_from_dict(d)
+        formations = formations_from_dict(d)
+        schedule = _schedule(d, formations)
         duration = float(d.get("duration", 60.0))
         phases = tuple(Phase(str(p["name"]), float(p["t0"]), float(p["t1"])) for p in d.get("phases", ())) \
             or (Phase("run", 0.0, duration),)
         return Scenario(name=str(d.get("name", "scenario")), robots=robots, group_leader=schedule.group_leader,
                         leader=LeaderProgram.from_dicts(d.get("leader", ())), schedule=schedule,
                         phases=phases, dt=float(d.get("dt", 0.1)), duration=duration,
-                        bearing=BearingFrame(d.get("bearing", "leader")), description=str(d.get("description", "")))
+                        bearing=BearingFrame(d.get("bearing", "leader")), description=str(d.get("description", "")),
+                        walls=walls_from_list(d.get("walls", ())), profiles=_profiles_from_dict(d),
+                        narrow=_narrow_from_dict(d, formations), formations=formations)
     except KeyError as exc:
         raise FormationError(f"scenario lacks key {exc}") from None

@@ -29,17 +29,22 @@ def profile_of(name: str, group_leader: str, chosen: str | None = None) -> str:
     return chosen or (LEADER_PROFILE if name == group_leader else FOLLOWER_PROFILE)
 
 
+def scenario_profile(scenario: Scenario, name: str, chosen: str | None = None) -> str:
+    """Robot ``name``'s profile: ``chosen`` if given, else the scenario's, else :func:`profile_of`'s default."""
+    return profile_of(name, scenario.group_leader, chosen or scenario.profiles.get(name))
+
+
 def emulated_robots(scenario: Scenario, names: Sequence[str], profiles: Mapping[str, str | None],
                     faults: Mapping[str, str], ports: Mapping[str, str] | None = None,
                     phases: str | None = None) -> list[RobotSpec]:
     """The emulator's robot for each of ``names``, at its scenario pose (m, rad), with its profile
-    (:func:`profile_of`), its link faults and serial number ``EMU-<name>``.
+    (:func:`scenario_profile`), its link faults and serial number ``EMU-<name>``.
 
     :param ports: robot name -> the emulated port's name (default: the robot's name).
     :param phases: None: every SIP cycle at phase 0; else ``spread`` or ``aligned``
         (:func:`aria_link.emulator.sip_phases`, over the shortest SIP cycle of the robots' profiles).
     """
-    chosen = [profile_of(n, scenario.group_leader, profiles.get(n)) for n in names]
+    chosen = [scenario_profile(scenario, n, profiles.get(n)) for n in names]
     offsets = [0.0] * len(chosen)
     if phases is not None:
         loaded = [load_profile(p) for p in chosen]
@@ -71,4 +76,4 @@ def camera_poll(camera: CeilingCamera) -> Callable[[float], list[Fix]]:
 
 
 __all__ = ["FOLLOWER_PROFILE", "LEADER_PROFILE", "WHOLE_FLOOR", "camera_poll", "emulated_camera",
-           "emulated_robots", "profile_of"]
+           "emulated_robots", "profile_of", "scenario_profile"]

@@ -47,8 +47,14 @@ class Experiment:
 
     @property
     def stem(self) -> str:
-        """File name stem of its outputs."""
-        return f"{self.key}_{self.scenario}_{self.gains}"
+        """File name stem of its outputs (a scenario file by its name without the folder and suffix)."""
+        return f"{self.key}_{Path(self.scenario).stem}_{self.gains}"
+
+
+def scenario_experiment(path: str | Path, gains: str = "paper") -> Experiment:
+    """A scenario file (any number of robots) as the demo's one experiment, key ``S``."""
+    scenario = load_scenario(path)
+    return Experiment("S", str(path), gains, f"S: {scenario.name} ({len(scenario.robots)} robots), {gains} gains")
 
 
 def paper_experiments(rh_mode: str = "paper") -> list[Experiment]:
@@ -143,20 +149,20 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
 def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | None = None,
              keys: str = "ABC", plots: bool = True, stream: TextIO | None = None,
              settings_for: Callable[[Experiment], TeamSettings] | None = None,
-             camera: str = "emulated") -> list[ExperimentResult]:
+             camera: str = "emulated", experiments: list[Experiment] | None = None) -> list[ExperimentResult]:
     """Run the experiments named in ``keys`` in order, write ``summary.json`` after each, return the results.
 
     ``camera``: ``emulated`` (default) or ``vision`` (fixes from synthetic images through the detector,
-    :mod:`rhlf.runtime.vision_camera`); ignored when ``settings_for`` gives the settings."""
+    :mod:`rhlf.runtime.vision_camera`); ignored when ``settings_for`` gives the settings. ``experiments``:
+    run these (all of them) instead of the paper's."""
     if camera not in ("emulated", "vision"):
         raise ValueError(f"camera must be 'emulated' or 'vision', got {camera!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(stream)
     results: list[ExperimentResult] = []
-    for exp in paper_experiments(rh_mode):
-        if exp.key not in keys:
-            continue
+    chosen = experiments if experiments is not None else [e for e in paper_experiments(rh_mode) if e.key in keys]
+    for exp in chosen:
         settings = settings_for(exp) if settings_for is not None else TeamSettings(camera=CameraSettings(kind=camera))
         results.append(run_experiment(exp, out, duration_s, settings, progress, plots))
         write_summary(out, [r.document for r in results])

@@ -78,7 +78,7 @@ class TeamSettings:
     gains: str = "paper"
     bearing: BearingFrame | None = None
     profiles: Mapping[str, str] = field(default_factory=dict)
-    """Robot name -> profile (default: amigo-sh for the group leader, p3dx-sh for the followers)."""
+    """Robot name -> profile (default: the scenario's, else amigo-sh for the group leader, p3dx-sh for the followers)."""
     faults: Mapping[str, str] = field(default_factory=dict)
     """Robot name -> emulator fault spec for its link (e.g. ``corrupt=0.01``)."""
     seed: int = 1
@@ -134,7 +134,8 @@ class EmulatedTeam:
         self.clock = VirtualClock()
         prefix = f"rhlf{next(_instance)}-{id(self):x}-"
         specs = emulated_robots(scenario, list(scenario.robots), s.profiles, s.faults)
-        self.emulator = Emulator(specs, "inproc", clock=self.clock, seed=s.seed, inproc_prefix=prefix)
+        self.emulator = Emulator(specs, "inproc", clock=self.clock, seed=s.seed, inproc_prefix=prefix,
+                                 walls=scenario.walls)
         if s.camera.kind not in ("emulated", "vision"):
             raise ValueError(f"camera kind must be 'emulated' or 'vision', got {s.camera.kind!r}")
         c = s.camera

@@ -282,7 +282,7 @@ def _start_emulator(cfg: LabConfig, emulated: list[str], clock):
     specs = emulated_robots(cfg.scenario, emulated, {n: cfg.robots[n].profile for n in emulated},
                             cfg.emulator_faults, {n: cfg.robots[n].port[len("emu://"):] for n in emulated},
                             cfg.emulator_sip_phases)
-    return Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed)
+    return Emulator(specs, "inproc", clock=clock, seed=cfg.emulator_seed, walls=cfg.scenario.walls)
 
 
 def _own_limits(name: str, robot: Robot, table: LimitsTable | None) -> Limits:
