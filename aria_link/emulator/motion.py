@@ -107,8 +107,9 @@ class MotionNoise:
         return bool(self.slip_std or self.encoder_std or self.slip_bias[0] or self.slip_bias[1])
 
 
-#: ``collides(x, y, radius) -> bool``: is a robot disc at (x, y) (m) inside an obstacle?
-CollisionTest = Callable[[float, float, float], bool]
+#: ``collides(x0, y0, x1, y1, radius) -> bool``: is a robot disc of ``radius`` (m) moving from (x0, y0) to
+#: (x1, y1) (m) blocked by an obstacle it does not already overlap?
+CollisionTest = Callable[[float, float, float, float, float], bool]
 
 
 def _servo(v0: float, target: float, accel: float, decel: float) -> tuple[float, float]:
@@ -318,8 +319,7 @@ class DiffDrive:
         # truth first: an obstacle stalls the wheels, and then the encoders do not move either
         t_ds, t_dth = 0.5 * (tl + tr), (tr - tl) / self.track_m
         nx, ny = _arc(self.x, self.y, self.th, t_ds, t_dth)
-        if self.collides is not None and t_ds != 0.0 and self.collides(nx, ny, self.radius_m) \
-                and not self.collides(self.x, self.y, self.radius_m * 0.999):
+        if self.collides is not None and t_ds != 0.0 and self.collides(self.x, self.y, nx, ny, self.radius_m):
             self.stalled = True
             # the wheels cannot roll forward; rotation in place is still possible for a round robot
             self.th = wrap_pi(self.th + t_dth)

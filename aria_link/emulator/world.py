@@ -177,16 +177,21 @@ class EmulatedRobot:
         bodies = [(r.body.x, r.body.y, r.body.radius_m) for r in w.robots.values() if r is not self]
         return sonar_range(w.sonar, x, y, th, w.walls.segments, bodies, self.sonar_rng)
 
-    def _blocked(self, x: float, y: float, radius: float) -> bool:
-        """The motion model's collision test: does this robot's disc at (x, y) (m) touch a wall or another
-        robot? A new touch is a contact (:attr:`World.contacts`)."""
+    def _blocked(self, x0: float, y0: float, x: float, y: float, radius: float) -> bool:
+        """The motion model's collision test: is this robot's disc moving from (x0, y0) to (x, y) (m) blocked by
+        a wall or another robot it does not already overlap? A new touch is a contact (:attr:`World.contacts`)."""
         w = self.world
+        inner = radius * 0.999
         hit = False
-        if w.walls and w.walls.collides(x, y, radius):
+        if w.walls and w.walls.collides(x, y, radius) and not w.walls.collides(x0, y0, inner):
             w._touch(self, None)
             hit = True
         for other in w.robots.values():
-            if other is not self and math.hypot(other.body.x - x, other.body.y - y) < radius + other.body.radius_m:
+            if other is self:
+                continue
+            reach = radius + other.body.radius_m
+            ox, oy = other.body.x, other.body.y
+            if math.hypot(ox - x, oy - y) < reach and math.hypot(ox - x0, oy - y0) >= inner + other.body.radius_m:
                 w._touch(self, other)
                 hit = True
         return hit
