@@ -358,3 +358,21 @@ def test_liveness_keys_of_the_lab_configuration(tmp_path):
     edited.write_text(example.read_text() + "\n# an edit\n")
     a, b = load_lab_config(example), load_lab_config(edited)
     assert a.scenario == b.scenario and a.config_hash != b.config_hash, "the file's bytes, comments included"
+
+
+def test_a_normal_start_logs_no_preflight_warning_but_a_missing_server_is_reported(caplog):
+    with EmulatedTeam(STOP, TeamSettings(gains="constant")) as team:
+        team.run(3.0)
+        assert team.server.t0 is not None
+        assert not [r for r in caplog.records if "preflight" in r.getMessage()], \
+            "the first seconds' not-yet-measured clock offset is no warning: the server was just started too"
+        agent = team.agents["R2"]
+        waiting = [f"R2 on {agent.settings.machine}: clock offset to the group server not measured yet: is the "
+                   "server running, on the same bus?"]
+        agent._warn_preflight(waiting, agent._created_mono + 1.0)
+        assert not [r for r in caplog.records if "preflight" in r.getMessage()]
+        agent._warn_preflight(waiting, agent._created_mono + 3.5)
+        warned = [r.getMessage() for r in caplog.records if "preflight" in r.getMessage()]
+        assert warned == [f"R2: preflight: {waiting[0]}"], "still waiting after the grace time: said once"
+        agent._warn_preflight(waiting, agent._created_mono + 4.5)
+        assert len([r for r in caplog.records if "preflight" in r.getMessage()]) == 1

@@ -77,6 +77,9 @@ log = logging.getLogger(__name__)
 #: already running (it was restarted, or started late): it holds until the operator's resume instead of
 #: driving off on its own.
 JOIN_LATE_S = 2.0
+PREFLIGHT_GRACE_S = 3.0
+"""Checks that have only not happened yet (no heartbeat, no SIP) are logged when they last this long (s)."""
+PREFLIGHT_WAITING = ("not measured yet", "no data from the robot yet")
 
 
 @dataclass
@@ -177,6 +180,8 @@ class RobotAgent:
         self._last_status = -math.inf
         self._last_report = -math.inf
         self._report_problems: list[str] | None = None
+        self._warned_problems: list[str] = []
+        self._created_mono = self._mono()
         self._refused = ""
         self._offset_unsure = False
         self.state = "starting"
@@ -601,8 +606,7 @@ class RobotAgent:
         problems = self.preflight_problems()
         if problems == self._report_problems and now - self._last_report < self.settings.report_period_s:
             return
-        if problems != self._report_problems and problems:
-            log.warning("%s: preflight: %s", self.name, "; ".join(problems))
+        self._warn_preflight(problems, now)
         self._last_report, self._report_problems = now, problems
         best, st, low = self.clock_offset.best(), self.robot.state, self._low_battery_v()
         body = {"robot": self.name, "machine": self.settings.machine[:255], "ok": not problems,
@@ -619,6 +623,17 @@ class RobotAgent:
             self.bus.publish(Message("preflight", self.name, self._seq, self.team_now(), body))
         except MessageError as exc:
             log.warning("%s: preflight report not published: %s", self.name, exc)
+
+    def _warn_preflight(self, problems: list[str], now: float) -> None:
+        """Log failed checks once per change; the first seconds' "not yet" (no heartbeat, no SIP yet: the
+        server and the robot were just started too) only when they last past ``PREFLIGHT_GRACE_S``."""
+        if not problems or problems == self._warned_problems:
+            return
+        waiting = all(any(mark in p for mark in PREFLIGHT_WAITING) for p in problems)
+        if waiting and now - self._created_mono < PREFLIGHT_GRACE_S:
+            return
+        self._warned_problems = problems
+        log.warning("%s: preflight: %s", self.name, "; ".join(problems))
 
     def _check_battery(self, sip) -> None:
         """During the run: a battery under the low-battery level for ``battery_low_for_s`` stops the team."""
