@@ -108,8 +108,9 @@ def test_unplugged_follower_stops_and_is_reported(tmp_path):
     assert _states(tracks, "R2", 12.0, 16.0) == {"running"}, "the other follower carries on"
 
 
-def test_bus_losing_the_leaders_posture_makes_followers_hold(tmp_path):
-    """1.5 s without the leader's postures: longer than the stale limit (0.5 s), shorter than lost (2 s)."""
+def test_bus_losing_the_leaders_posture_makes_followers_hold_until_a_resume(tmp_path):
+    """1.5 s without the leader's postures: longer than the stale limit (0.5 s), shorter than lost (2 s). The
+    followers hold until the server's resume at 15 s, though the postures are back at 11.5 s."""
     exp = Experiment("H", "backwards", "paper", "bus loss")
     seen = {}
 
@@ -122,18 +123,28 @@ def test_bus_losing_the_leaders_posture_makes_followers_hold(tmp_path):
     def during(team, t):
         if 11.3 <= t < 11.4:
             seen["v2"] = abs(team.emulator["R2"].body.v)
+        if 14.5 <= t < 15.0:
+            seen.setdefault("v_held", []).append(max(abs(team.emulator[f].body.v) for f in ("R2", "R3")))
+        if t >= 15.0 and "resumed" not in seen:
+            seen["resumed"] = team.server.resume()
 
     r = run_experiment(exp, tmp_path, duration_s=24.0, plots=False, on_team=on_team, during=during)
     tracks = read_run_csv(tmp_path / r.document["log"])
     for f in ("R2", "R3"):
         assert _states(tracks, f, 8.0, 10.0) == {"running"}
-        held = _states(tracks, f, 10.7, 11.5)
-        assert held == {"holding"}, held
-        reasons = set(tracks[f]["reason"][(tracks[f].t > 10.7) & (tracks[f].t < 11.5)])
-        assert all("posture of leader R1 is" in x for x in reasons)
-        assert _states(tracks, f, 11.7, 24.0) == {"running"}, "resumes when fresh postures return"
-    assert seen["v2"] < 0.01, "a holding follower's robot stands"
-    assert r.document["lost"] == []
+        tr = tracks[f]
+        first = int(np.argmax(tr["state"] == "holding"))
+        back = first + int(np.argmax(tr["state"][first:] == "running"))
+        assert 10.4 <= tr.t[first] <= 10.8 and set(tr["state"][first:back]) == {"holding"}
+        assert np.all(tr.t[first:back] == tr.t[first]), "its schedule time stood still while it held"
+        reasons = list(tr["reason"][first:back])
+        assert all("posture of leader R1 is" in x and "holding until the group server's resume" in x
+                   for x in reasons)
+        assert reasons[-1].endswith("(the leaders' postures are back)"), "the hold outlives the fault"
+        assert tr.t[back] >= 15.0, "not before the resume"
+        assert _states(tracks, f, 15.3, 24.0) == {"running"}, "rejoined the leader's running schedule"
+    assert seen["v2"] < 0.01 and max(seen["v_held"]) < 0.01, "a holding follower's robot stands"
+    assert seen["resumed"] == [] and r.document["lost"] == []
 
 
 def test_leader_stopping_stops_the_group(tmp_path):

@@ -92,8 +92,14 @@ def test_follower_core_waits_holds_and_resumes():
     assert abs(d.v) <= P3DX_LIMITS.a_max * 0.1 + 1e-12        # ramps from standstill
     d = core.decide(0.8, Pose(0.0, 0.5, 0.0), 0.03, 0.0, view)
     assert (d.state, d.v, d.w) == ("holding", 0.0, 0.0) and "posture of leader R1" in d.reason
-    view.on_posture(_posture("R1", 0.9, 1.1, 0.0, 0.0, 0.15, seq=9))
-    d = core.decide(0.9, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view)
+    assert d.latch and "holding until the group server's resume" in d.reason, "its leader's data went missing"
+    for k, t in enumerate((0.9, 1.0, 5.0)):
+        view.on_posture(_posture("R1", t, 1.1, 0.0, 0.0, 0.15, seq=9 + k))
+        d = core.decide(t, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view)
+        assert (d.state, d.v, d.w, d.latch) == ("holding", 0.0, 0.0, False), "fresh postures do not end the hold"
+        assert "the leaders' postures are back" in d.reason
+    core.resume()
+    d = core.decide(5.0, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view)
     assert d.state == "running" and abs(d.v) <= P3DX_LIMITS.a_max * 0.1 + 1e-12, "restarts from the measured speed"
     core.stop("operator")
     assert core.decide(1.0, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view).state == "stopped"

@@ -6,12 +6,14 @@ the stop times).
 """
 from __future__ import annotations
 
+import io
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from csv import DictReader
 from pathlib import Path
 
 import pytest
@@ -169,11 +171,46 @@ def test_an_agent_restarted_while_the_team_runs_holds_until_a_resume(lab):
     again = lab.start("agent", "R2")
     lab.wait(lambda: _csv_has(lab, "R2", "joined a team already running"), 60.0, "the new agent saying it holds")
     assert lab.speeds()["R2"] == 0.0, "the restarted agent did not drive off by itself"
-    lab.wait(lambda: "the team is holding at schedule time" in _text(server), 30.0, "the server reporting the hold")
+    lab.wait(lambda: "R2 holding while the group leader drives" in _text(server), 30.0, "the server reporting the hold")
     assert lab.speeds()["R2"] == 0.0 and again.poll() is None
     server.stdin.write("resume\n")
     server.stdin.flush()
     lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")
+
+
+def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resume(lab):
+    server = lab.start("server")
+    leader = lab.start("agent", "R1")
+    lab.start("agent", "R2")
+    lab.wait(lambda: lab.speeds()["R2"] > 0.05, 90.0, "the follower driving in formation")
+    leader.send_signal(signal.SIGSTOP)
+    try:
+        lab.wait(lambda: _csv_has(lab, "R2", "holding until the group server's resume"), 30.0,
+                 "the follower holding for its leader's missing postures")
+    finally:
+        leader.send_signal(signal.SIGCONT)
+    lab.wait(lambda: _csv_has(lab, "R2", "the leaders' postures are back"), 30.0,
+             "the follower seeing its leader's postures again, and still holding")
+    assert lab.speeds()["R2"] == 0.0, "the follower did not move by itself"
+    server.stdin.write("resume\n")
+    server.stdin.flush()
+    lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")
+    lab.wait(lambda: _states_after_hold(lab, "R2")[-1:] == ["running"], 30.0, "the follower's log after the resume")
+    states = _states_after_hold(lab, "R2")
+    assert set(states[:-1]) == {"holding"}, "from the hold until the resume, not one cycle ran"
+
+
+def _states_after_hold(lab: Lab, robot: str) -> list[str]:
+    """The robot's logged states from its first latched hold to its first cycle running after it."""
+    (csv,) = lab.tmp.glob(f"out-agent-{robot}-*/*.csv")
+    rows = list(DictReader(io.StringIO(csv.read_text())))
+    first = next((i for i, r in enumerate(rows) if "until the group server's resume" in (r["reason"] or "")), len(rows))
+    out = []
+    for r in rows[first:]:
+        out.append(r["state"])
+        if r["state"] == "running":
+            break
+    return out
 
 
 def _text(p: subprocess.Popen) -> str:

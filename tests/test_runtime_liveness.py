@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from rhlf.formation.scenario import load_scenario, scenario_from_dict
+from rhlf.runtime.agent import CLOCK_PATIENCE
 from rhlf.runtime.bus import InProcessBus
 from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
 from rhlf.runtime.liveness import ClockOffset, ServerWatch
@@ -268,7 +269,7 @@ def test_preflight_refuses_a_50_ms_clock_offset_and_corrects_a_small_one():
         why = _refused(team)
         machine = team.agents["R1"].settings.machine
         for r in ("R1", "R2"):
-            assert f"{r} on {machine}: clock +50.0 ms off the server's (limit 10 ms" in why
+            assert f"{r} on {machine}: clock +50.0 ms off the server's (± 0.0 ms, limit 10 ms" in why
         assert "synchronise the clocks with chrony" in why
     with EmulatedTeam(STOP, TeamSettings(gains="constant", max_clock_offset_s=0.1)) as team:
         team.server.now = lambda: team.clock.now() + 0.05
@@ -280,21 +281,59 @@ def test_preflight_refuses_a_50_ms_clock_offset_and_corrects_a_small_one():
             "postures are stamped in team time (the server's), corrected by the measured offset"
 
 
+def _exchanges(agent, offset, up, down, n=CLOCK_PATIENCE):
+    """n clock exchanges of ``agent`` (a fresh filter) with the server's clock ``offset`` s ahead, each way's delay
+    (s) drawn by ``up()`` (agent to server) and ``down()`` (server to agent), 0.1 s apart; the clock problems."""
+    agent.clock_offset = ClockOffset()
+    t = 10.0
+    for _ in range(n):
+        agent.clock_offset.probe_sent(t)
+        t2 = t + up() + offset
+        t3 = t2 + 0.0005                                  # the server's turnaround
+        agent.clock_offset.reply(t, t2, t3, t3 - offset + down())
+        t += 0.1
+    return [p for p in agent.preflight_problems() if "clock" in p]
+
+
 def test_the_clock_check_refuses_only_what_the_exchange_proves(caplog):
     with EmulatedTeam(STOP, TeamSettings(gains="constant")) as team:
         team.run(1.0)
         agent = team.agents["R2"]
 
-        def measured(offset, delay):
-            agent.clock_offset = ClockOffset()
-            agent.clock_offset.probe_sent(10.0)
-            agent.clock_offset.reply(10.0, 10.0 + delay / 2 + offset, 10.0 + delay / 2 + offset, 10.0 + delay)
-            return [p for p in agent.preflight_problems() if "clock" in p]
+        def measured(offset, delay, n=1):
+            return _exchanges(agent, offset, lambda: delay / 2, lambda: delay / 2, n)
 
         assert measured(0.05, 0.0) and measured(0.2, 0.2), "beyond the limit by more than the asymmetry allows"
         assert measured(0.008, 0.001) == []
-        assert measured(0.05, 0.2) == [], "a bus this slow cannot tell 50 ms from 0: left to chrony"
+        slow = measured(0.05, 0.2)
+        assert len(slow) == 1 and "not known to 10 ms yet (+50.0 ± 100.0 ms from the quickest of 1 exchanges" in \
+            slow[0], "one slow exchange proves nothing: the preflight measures on"
+        assert measured(0.05, 0.2, CLOCK_PATIENCE) == [], "a bus this slow in every exchange: left to chrony"
     assert any("too slow to check it to 10 ms; trusting chrony" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize("jitter", [(0.03, 0.07), (0.0, 0.3)], ids=["30-70ms", "0-300ms"])
+@pytest.mark.parametrize("leg", ["down", "up"])
+def test_the_clock_check_passes_synchronised_clocks_under_one_way_jitter_and_refuses_50_ms(jitter, leg, caplog):
+    """One leg of the exchange jittered (its delay drawn from ``jitter``), the other quick (0.5 ms): the quickest
+    exchange's offset is off by half its round trip at most, so synchronised clocks pass and 50 ms is refused."""
+    rng = random.Random(11)
+
+    def jittered():
+        return rng.uniform(*jitter)
+
+    def quick():
+        return 0.0005
+
+    legs = (jittered, quick) if leg == "up" else (quick, jittered)
+    with EmulatedTeam(STOP, TeamSettings(gains="constant")) as team:
+        team.run(1.0)
+        agent = team.agents["R2"]
+        assert _exchanges(agent, 0.0, *legs) == []
+        assert abs(agent.clock_offset.offset_s) <= agent.clock_offset.best().bound_s + 1e-12
+        refused = _exchanges(agent, 0.05, *legs)
+        assert len(refused) == 1 and "clock +" in refused[0] and "ms off the server's" in refused[0], refused
+        assert "synchronise the clocks with chrony" in refused[0]
 
 
 def test_preflight_refuses_a_configuration_differing_from_the_servers():

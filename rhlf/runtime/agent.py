@@ -27,17 +27,23 @@ Liveness (:mod:`rhlf.runtime.liveness`): when no heartbeat of the group server a
 the reason), the leader's as every other. A stop, a hold or a lost link pauses the schedule: the agent
 reports the schedule time it paused at (``paused_at``), and only an explicit ``resume`` of the server in
 force moves it again; a resume of the whole team shifts the schedule's origin (``t0``), so that the schedule
-continues where it paused (a resume of one robot rejoins it to the running team's schedule). Commands are
+continues where it paused (a resume of one robot, or of robots held while the group leader drives, rejoins
+them to the running team's schedule). A follower whose leaders' postures go missing, stale or down once it
+tracks them holds the same way (:class:`~rhlf.runtime.cores.FollowerCore`), and their return does not end
+the hold: the server's resume does. Commands are
 checked against replay (epoch, sequence number, time stamp). Team time is this computer's clock corrected by
 the offset measured from the heartbeat exchange: postures go out, and the start and camera fixes come in, on
 team time.
 
 Preflight (:meth:`RobotAgent.preflight_problems`, reported every second as a ``preflight`` message): the
-clock offset within ``max_clock_offset_s`` (refused when the measured offset is beyond it by more than half
-the exchange's round trip, the most the path's asymmetry can explain; a bus too slow to tell is logged), the server's configuration hash and code version equal to this
-agent's, the battery above the robot's CONFIG low-battery level. The agent refuses a ``start`` or ``resume``
-while any check fails; during the run, a battery under that level for ``battery_low_for_s`` stops the robot
-and asks the server to stop the team.
+clock offset within ``max_clock_offset_s``. The offset is that of the exchange with the smallest round trip
+among the latest 256 (NTP's clock filter), and its bound is half that round trip (the most the path's
+asymmetry can explain): refused when the offset is beyond the limit by more than the bound; while the bound is
+wider than the limit the preflight waits for up to ``CLOCK_PATIENCE`` exchanges (one-way jitter leaves some
+exchange nearly undelayed), then a bus too slow to tell is logged and left to chrony. Also the server's
+configuration hash and code version equal to this agent's, the battery above the robot's CONFIG low-battery
+level. The agent refuses a ``start`` or ``resume`` while any check fails; during the run, a battery under that
+level for ``battery_low_for_s`` stops the robot and asks the server to stop the team.
 """
 from __future__ import annotations
 
@@ -72,6 +78,11 @@ from .schedule_msg import schedule_from_dict
 from .team_state import TeamView
 
 log = logging.getLogger(__name__)
+
+#: Clock exchanges the preflight waits for, while the quickest one cannot bound the offset to
+#: ``max_clock_offset_s``, before it leaves the offset to chrony (a jittery bus's quickest exchange of a few
+#: dozen is nearly free of its delay; a bus slow in every exchange cannot tell).
+CLOCK_PATIENCE = 32
 
 #: An agent whose first accepted ``start`` puts schedule time 0 this long (s) in the past joins a team that is
 #: already running (it was restarted, or started late): it holds until the operator's resume instead of
@@ -292,8 +303,9 @@ class RobotAgent:
             if self.clock_offset.reply(echo[0], echo[1], msg.t, t4) is not None and (n + 1 in (1, 10, 100)
                                                                                      or (n + 1) % 1000 == 0):
                 best = self.clock_offset.best()
-                log.info("%s: clock offset to the server %+.2f ms (round trip %.2f ms, %d exchanges)", self.name,
-                         1e3 * best.offset_s, 1e3 * best.delay_s, self.clock_offset.samples)
+                log.info("%s: clock offset to the server %+.2f ± %.2f ms (quickest round trip %.2f ms, %d exchanges)",
+                         self.name, 1e3 * best.offset_s, 1e3 * best.bound_s, 1e3 * best.delay_s,
+                         self.clock_offset.samples)
         self._publish_probe()
 
     def _publish_probe(self) -> None:
@@ -494,6 +506,8 @@ class RobotAgent:
                                      on_time_s=1.5 * self.settings.dt)
             state = RobotState(own, sip.v, sip.w, est.cov) if own is not None else None   # weighed by its covariance
             d = self.core.decide(t_team, state, sip.v, sip.w, self.team)
+            if d.latch:        # a leader's data went missing: held, the schedule paused, until a resume
+                self._pause(d.reason, "holding")
         else:
             d = self.core.decide(t_team, sip.v, sip.w, self._mono())
         if self.robot.link_state is LinkState.CONNECTED:
@@ -573,14 +587,19 @@ class RobotAgent:
         if best is None:
             out.append(f"{where}: clock offset to the group server not measured yet: is the server running, on "
                        "the same bus?")
-        elif abs(best.offset_s) - best.delay_s / 2 > limit:     # beyond the limit whatever the path's asymmetry
-            out.append(f"{where}: clock {1e3 * best.offset_s:+.1f} ms off the server's (limit {1e3 * limit:g} ms, "
-                       f"round trip {1e3 * best.delay_s:.1f} ms): synchronise the clocks with chrony (hardware.md)")
-        elif best.delay_s / 2 > limit and not self._offset_unsure:
+        elif abs(best.offset_s) - best.bound_s > limit:     # beyond the limit whatever the path's asymmetry
+            out.append(f"{where}: clock {1e3 * best.offset_s:+.1f} ms off the server's (± {1e3 * best.bound_s:.1f} ms,"
+                       f" limit {1e3 * limit:g} ms): synchronise the clocks with chrony (hardware.md)")
+        elif best.bound_s > limit and self.clock_offset.samples < CLOCK_PATIENCE:
+            out.append(f"{where}: clock offset to the server not known to {1e3 * limit:g} ms yet ("
+                       f"{1e3 * best.offset_s:+.1f} ± {1e3 * best.bound_s:.1f} ms from the quickest of "
+                       f"{self.clock_offset.samples} exchanges; measuring until {CLOCK_PATIENCE}): wait, or check "
+                       "the bus's latency")
+        elif best.bound_s > limit and not self._offset_unsure:
             self._offset_unsure = True
-            log.warning("%s: clock offset to the server %+.1f ms, but the quickest exchange took %.1f ms: the bus is "
-                        "too slow to check it to %g ms; trusting chrony", self.name, 1e3 * best.offset_s,
-                        1e3 * best.delay_s, 1e3 * limit)
+            log.warning("%s: clock offset to the server %+.1f ± %.1f ms after %d exchanges: the bus is too slow to "
+                        "check it to %g ms; trusting chrony", self.name, 1e3 * best.offset_s, 1e3 * best.bound_s,
+                        self.clock_offset.samples, 1e3 * limit)
         hb = self.watch.last_body
         if hb and hb.get("config_hash") != self.settings.config_hash:
             out.append(f"{where}: configuration file differs from the group server's: copy the server's file to "
@@ -613,7 +632,7 @@ class RobotAgent:
                 "problems": [p[:500] for p in problems[:32]], "config_hash": self.settings.config_hash,
                 "code_version": self.settings.code_version}
         if best is not None:
-            body.update(clock_offset_s=best.offset_s, clock_delay_s=best.delay_s)
+            body.update(clock_offset_s=best.offset_s, clock_delay_s=best.delay_s, clock_bound_s=best.bound_s)
         if st is not None:
             body["battery_v"] = st.battery
         if low is not None:

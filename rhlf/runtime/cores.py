@@ -2,7 +2,11 @@
 
 :class:`FollowerCore` wraps :class:`rhlf.formation.follower.FollowerController`: it checks that it may move (started,
 own pose initialised, every leader of the active relation fresh and not down), then steps the controller;
-otherwise it holds (commands zero) and says why. When the data become usable again it resumes from a reset
+otherwise it holds (commands zero) and says why. Until it has tracked its leaders (after the start, and after a
+resume, while their agents may not have reported theirs yet) it goes as soon as the data are usable. Once it
+has tracked them, a leader's postures going missing, stale or down (the leader's agent restarted or suspended,
+its link lost) latch a hold (:attr:`Decision.latch`: the agent pauses the schedule there) that only the group
+server's resume ends, even when the postures come back (the reason then says so). It goes on from a reset
 controller (so the acceleration limits start from the robot's real speed).
 
 :class:`LeaderCore` is the group leader: the scenario's program, a trajectory file (both a
@@ -42,6 +46,8 @@ class Decision:
     state: str
     reason: str = ""
     row: dict = field(default_factory=dict)
+    latch: bool = False
+    """This cycle latched a hold that only a resume ends (the agent pauses the schedule)."""
 
 
 class FollowerCore:
@@ -69,6 +75,10 @@ class FollowerCore:
         self.stopped_reason: str | None = None
         self.stopped_state = "stopped"
         self._holding = True
+        self._tracked = False
+        """The controller has tracked the leaders since the start or resume: from then on missing data latch a
+        hold (until then the leaders' agents may not have reported their own start or resume yet)."""
+        self._data_hold = False
         self._last_cmd = (0.0, 0.0)
 
     @property
@@ -96,6 +106,8 @@ class FollowerCore:
         """The command for the cycle at team time t (s), given the own pose estimate (None: not initialised;
         a state with the estimate's covariance and the measured velocities lets the controller weigh it)."""
         if self.stopped_reason is not None:
+            if self._data_hold and self.t0 is not None and team.problem(self.leaders_at(t - self.t0), t) is None:
+                return self._hold(self.stopped_state, f"{self.stopped_reason} (the leaders' postures are back)")
             return self._hold(self.stopped_state, self.stopped_reason)
         if self.t0 is None:
             return self._hold("waiting", "waiting for the group server's start")
@@ -105,10 +117,17 @@ class FollowerCore:
         leaders = self.leaders_at(ts)
         problem = team.problem(leaders, t)
         if problem is not None:
-            return self._hold("holding", problem)
+            if not self._tracked:
+                return self._hold("holding", problem)
+            self.hold(f"{problem}: holding until the group server's resume")
+            self._data_hold = True
+            d = self._hold("holding", self.stopped_reason)
+            d.latch = True
+            return d
         if self._holding:
             self.controller.reset(v_meas, w_meas)
             self._holding = False
+        self._tracked = True
         cmd = self.controller.step(ts, own, team.states_at(self.controller.leader_names, t))
         i = cmd.info
         self._last_cmd = (cmd.v, cmd.w)
@@ -126,6 +145,7 @@ class FollowerCore:
     def stop(self, reason: str, state: str = "stopped") -> None:
         """Stop for good (until :meth:`resume`), reporting ``state``."""
         self.stopped_reason, self.stopped_state = reason, state
+        self._data_hold = False
 
     def hold(self, reason: str) -> None:
         """Hold (state ``holding``) until :meth:`resume`; a stop already in force stays."""
@@ -133,7 +153,9 @@ class FollowerCore:
             self.stop(reason, "holding")
 
     def resume(self) -> None:
+        """Go on: as at the start, as soon as the leaders' data are usable (their agents resume too)."""
         self.stopped_reason, self.stopped_state = None, "stopped"
+        self._data_hold = self._tracked = False
 
 
 class LeaderCore:

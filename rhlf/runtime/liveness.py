@@ -35,6 +35,11 @@ class OffsetSample:
     offset_s: float
     delay_s: float
 
+    @property
+    def bound_s(self) -> float:
+        """How far (s) the true offset can be from ``offset_s``: half the round trip, whatever its asymmetry."""
+        return self.delay_s / 2.0
+
 
 class ClockOffset:
     """The clock offset to the server from clock exchanges (see the module docstring); thread-safe."""

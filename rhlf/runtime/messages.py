@@ -31,7 +31,8 @@ Kinds and their bodies:
 ``preflight`` (an agent, every second until the run starts and whenever its result changes)
     ``robot``, ``machine`` (host name), ``ok`` (true when every check passed), ``problems`` (list of texts,
     each naming the machine, the robot and the fix), ``config_hash``, ``code_version``, optional
-    ``clock_offset_s`` and ``clock_delay_s`` (s, measured), ``battery_v`` and ``low_battery_v`` (V).
+    ``clock_offset_s``, ``clock_delay_s`` and ``clock_bound_s`` (s, measured: the offset, the round trip of the
+    exchange it comes from, and the bound of its error), ``battery_v`` and ``low_battery_v`` (V).
 ``fix`` (the group server or a camera workstation named in the lab config: a camera fix for one robot)
     ``robot``, ``t_image`` (s), ``x``, ``y`` (m), optional ``theta`` (rad), ``std_m`` (m), ``std_rad`` (rad),
     ``cov`` (the 3 × 3 covariance of (x, y, θ), or 2 × 2 of (x, y) without theta; m², m·rad, rad²).
@@ -192,7 +193,7 @@ def _check_preflight(b: Mapping, where: str) -> None:
         _text({"p": problems[i]}, "p", f"{where} problems[{i}]")
     _text(b, "config_hash", where, 128)
     _text(b, "code_version", where, 128)
-    for k in ("clock_offset_s", "clock_delay_s", "battery_v", "low_battery_v"):
+    for k in ("clock_offset_s", "clock_delay_s", "clock_bound_s", "battery_v", "low_battery_v"):
         _num(b, k, where, required=False)
 
 

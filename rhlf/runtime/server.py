@@ -206,11 +206,15 @@ class GroupServer:
 
     def paused_at(self) -> float | None:
         """Schedule time (s) at which the team paused: the group leader's report, else the earliest robot's,
-        else the server's own stop; None when the team has not started or is not paused."""
+        else the server's own stop; None when the team has not started or is not paused, and while the group
+        leader reports that it runs (a resume then rejoins the held robots to its schedule)."""
         with self._lock:
             reported = {r: b["paused_at"] for r, b in self.status_bodies.items() if b.get("paused_at") is not None}
+            lead = self.status_bodies.get(self.schedule.group_leader, {})
         if self.schedule.group_leader in reported:
             return reported[self.schedule.group_leader]
+        if lead.get("state") == "running":    # the leader drives on: the held robots rejoin its schedule
+            return None
         if reported:
             return min(reported.values())
         return self._paused_at
@@ -236,8 +240,13 @@ class GroupServer:
             return
         self._hold_announced = True
         why = "; ".join(f"{r} {b['state']}: {b['reason']}" for r, b in reported.items())
-        log.warning("server: the team is holding at schedule time %.1f s (%s); 'resume' continues it",
-                    self.paused_at(), why)
+        paused = self.paused_at()
+        if paused is None:
+            log.warning("server: %s holding while the group leader drives (%s); 'resume' rejoins them to the "
+                        "schedule", ", ".join(reported), why)
+        else:
+            log.warning("server: the team is holding at schedule time %.1f s (%s); 'resume' continues it",
+                        paused, why)
 
     def resume(self) -> list[str]:
         """Resume every robot (the operator's ``resume``): the schedule's origin moves so that schedule time
