@@ -106,7 +106,8 @@ def test_cli_json_document_shape(capsys):
     assert main(["simulate", "stop", "--gains", "fast", "--json"]) == 0
     out = capsys.readouterr().out
     doc = json.loads(out)
-    assert set(doc) == {"scenario", "gains", "bearing", "settle_time_from", "followers", "decision_time_s"}
+    assert set(doc) == {"scenario", "gains", "bearing", "settle_time_from", "followers", "decision_time_s", "plans"}
+    assert doc["plans"] == "none"
     assert doc["scenario"] == "stop" and doc["gains"] == "fast" and doc["bearing"] == "leader"
     r2 = doc["followers"]["R2"]
     assert {"phases", "ie2", "k_x", "k_theta"} <= set(r2)
@@ -120,6 +121,15 @@ def test_cli_table_and_bad_scenario(capsys):
     out = capsys.readouterr().out
     assert "R2" in out and "R3" in out and "collateral" in out and "bearing world" in out
     assert main(["simulate", "nowhere"]) == 2
+
+
+def test_cli_plans_and_teleop(capsys):
+    assert main(["simulate", "backwards", "--plans", "--teleop", "--duration", "3", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["plans"] == "current command"
+    assert main(["simulate", "backwards", "--plans", "--duration", "3"]) == 0
+    assert "plans program" in capsys.readouterr().out
+    assert main(["simulate", "backwards", "--teleop"]) == 2
+    assert "--teleop needs --plans" in capsys.readouterr().err
 
 
 def test_smooth_switch_keeps_errors_small_where_instant_switch_jumps():

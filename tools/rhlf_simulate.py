@@ -29,13 +29,18 @@ def register(subparsers) -> None:
                    help="SBOS bearing frame (default: the scenario's, normally 'leader')")
     p.add_argument("--duration", type=seconds, default=None, metavar="S",
                    help="run length in s (default: the scenario's)")
+    p.add_argument("--plans", action="store_true",
+                   help="the robots exchange cooperative plans (docs/control.md): followers predict their leaders "
+                        "along them instead of at constant velocity")
+    p.add_argument("--teleop", action="store_true",
+                   help="with --plans: the leader's plan is only its current command, as when it is teleoperated")
     p.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
     p.set_defaults(func=run)
 
 
 def format_table(doc: dict) -> str:
     """Human-readable rendering of a metrics document."""
-    lines = [f"scenario {doc['scenario']}  gains {doc['gains']}  bearing {doc['bearing']}",
+    lines = [f"scenario {doc['scenario']}  gains {doc['gains']}  bearing {doc['bearing']}  plans {doc['plans']}",
              "settling times: s after the start of each phase, until the error stays below the threshold"]
     for name, f in doc["followers"].items():
         ky = f"  k_y {f['k_y'][0]:g}..{f['k_y'][1]:g}" if "k_y" in f else ""
@@ -56,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
     except FileNotFoundError as exc:  # a scenario that is not there is a bad argument
         raise UsageError(str(exc)) from exc
-    result = simulate(scenario, args.gains, args.bearing, args.duration)
+    if args.teleop and not args.plans:
+        raise UsageError("--teleop needs --plans (it says what the leader's plan holds)")
+    result = simulate(scenario, args.gains, args.bearing, args.duration, plans=args.plans, teleop=args.teleop)
     doc = result.document()
+    doc["plans"] = ("current command" if args.teleop else "program") if args.plans else "none"
     print(json.dumps(doc) if args.json else format_table(doc))
     return 0

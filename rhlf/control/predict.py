@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rhlf.control import predict_jit, reference
-from rhlf.control.law import Limits
+from rhlf.control.law import Limits, saturate
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
@@ -524,3 +524,40 @@ def noise_covariance(k_x: np.ndarray, k_y: np.ndarray, k_theta: np.ndarray, v_d:
     stable = (np.abs(det_a) < 1.0) & (np.abs(a11 + a22) < 1.0 + det_a)
     out[..., 1:][~stable] = np.inf
     return out
+
+
+def closed_loop_commands(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, gains, *, dt: float = 0.1,
+                         limits: Limits | None = None, v_prev: float = 0.0, w_prev: float = 0.0,
+                         increments: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The commands (v m/s, ω rad/s per period) the sampled, saturated closed loop of one gain set
+    (:class:`rhlf.control.law.Gains`) applies over the horizon, by the same prediction as
+    :class:`SampledPredictor` (a follower's cooperative plan, :mod:`rhlf.formation.plan`).
+
+    Arguments as for :func:`sampled_costs`; ``gains`` the follower's chosen (k_x, k_θ, k_y).
+    """
+    vd_seq, wd_seq = np.asarray(vd_seq, float), np.asarray(wd_seq, float)
+    adx, ady, dth = _desired_motion(vd_seq, wd_seq, dt, increments)
+    kx, kt, ky = gains.k_x, gains.k_theta, gains.k_y
+    ex, ey, eth = float(e0[0]), float(e0[1]), float(e0[2])
+    vp, wp = float(v_prev), float(w_prev)
+    n = len(vd_seq)
+    vs, ws = np.empty(n), np.empty(n)
+    for k in range(n):
+        ce, se = math.cos(eth), math.sin(eth)
+        vd = float(vd_seq[k])
+        v = vd * ce + kx * ex
+        w = float(wd_seq[k]) + kt * eth + ky * vd * ey * (se / eth if eth != 0.0 else 1.0)
+        if limits is not None:
+            v, w, _ = saturate(v, w, vp, wp, dt, limits)
+        vs[k], ws[k] = vp, wp = v, w
+        h = w * (0.5 * dt)
+        sh = math.sin(h)
+        chord = v * dt * (sh / h if h != 0.0 else 1.0)
+        yx = ex + (ce * adx[k] - se * ady[k])
+        yy = ey + (ce * ady[k] + se * adx[k])
+        rc, rs = math.cos(h), -sh
+        tx = rc * yx - rs * yy - chord
+        ty = rc * yy + rs * yx
+        ex, ey = rc * tx - rs * ty, rc * ty + rs * tx
+        eth = eth + (float(dth[k]) - 2.0 * h)
+    return vs, ws

@@ -34,10 +34,14 @@ from rhlf.formation.graph import Formation, Schedule
 from rhlf.control.gains import GainContext, GainPolicy, make_gain_policy
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.formation.smoothing import PoseFilter, VELOCITY_STD, as_covariance
+from rhlf.formation.plan import Plan, usable_plans
 from rhlf.formation.team import desired_path, predict_team
+from rhlf.control.predict import closed_loop_commands
 
 #: Bound on the differenced desired accelerations fed to the prediction (m/s², rad/s²).
 MAX_DESIRED_RATE = 2.0
+#: Horizon (s) of the plan of a follower whose gain policy predicts nothing (constant and paper gains).
+PLAN_HORIZON_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -62,11 +66,13 @@ class StepInfo:
 
 @dataclass(frozen=True)
 class Command:
-    """Velocity command (v m/s, w rad/s) and the step's details."""
+    """Velocity command (v m/s, w rad/s), the step's details, and the follower's cooperative plan (when the step
+    was given the team's plans)."""
 
     v: float
     w: float
     info: StepInfo
+    plan: Plan | None = None
 
 
 class FollowerController:
@@ -136,8 +142,15 @@ class FollowerController:
         """Desired posture and motion at time t (s) from the leaders' states."""
         return desired_state(self.schedule.relation_at(self.name, t), leaders, self.bearing)
 
-    def step(self, t: float, own: Pose | RobotState, leaders: Mapping[str, RobotState]) -> Command:
-        """Compute the saturated command for this sample (see the module doc for the inputs)."""
+    def step(self, t: float, own: Pose | RobotState, leaders: Mapping[str, RobotState],
+             plans: Mapping[str, Plan] | None = None) -> Command:
+        """Compute the saturated command for this sample (see the module doc for the inputs).
+
+        ``plans``: the other robots' latest cooperative plans (:mod:`rhlf.formation.plan`, on the clock of t), or
+        None when the team exchanges none. With them (an empty mapping included) the `fast` mode predicts its
+        leaders along the usable ones (the others at constant velocity) and the command carries this
+        follower's own plan (:attr:`Command.plan`).
+        """
         raw = leaders
         if isinstance(own, RobotState):
             pose = self._smoothed(t, self.name, own).pose
@@ -157,19 +170,38 @@ class FollowerController:
             wd_rate = min(max((ds.w_d - self._last[1].w_d) / span, -lim), lim)
         e = tracking_error(pose, ds.pose)
         t_pred = time.perf_counter()
-        path = self._team_path(t, leaders, active) if getattr(self.policy, "team_prediction", False) else None
+        predictive = hasattr(self.policy, "horizon_steps")
+        path = None
+        if predictive and (plans is not None or getattr(self.policy, "team_prediction", False)):
+            path = self._team_path(t, leaders, active, usable_plans(plans, t))
         t_pred = time.perf_counter() - t_pred if path is not None else 0.0
         ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed, path,
                           noise)
         decision = self.policy.select(ctx)
         v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
         v, w, sat = saturate(v_raw, w_raw, self._v_prev, self._w_prev, self.dt, self.limits)
+        plan = None if plans is None else self._own_plan(t, ctx, decision.gains, path)
         self._v_prev, self._w_prev = v, w
         self._last = (t, ds, active.since)
         info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
                         decision.predicted_cost, decision.decision_time_s + t_pred, changed,
                         self.guard.fallback_leader)
-        return Command(v, w, info)
+        return Command(v, w, info, plan)
+
+    def _own_plan(self, t: float, ctx: GainContext, gains: Gains, path: tuple | None) -> Plan:
+        """This follower's plan: the commands of its law with the chosen gains along the desired path it
+        predicted (from its leaders' plans where it had them; else its desired motion extrapolated)."""
+        if path is not None:
+            vd, wd, inc = path
+            pdt = self.policy.pred_dt(self.dt)
+        elif hasattr(self.policy, "desired_sequence"):
+            (vd, wd), inc, pdt = self.policy.desired_sequence(ctx), None, self.policy.pred_dt(self.dt)
+        else:
+            n = int(round(PLAN_HORIZON_S / self.dt))
+            vd, wd, inc, pdt = np.full(n, ctx.v_d), np.full(n, ctx.w_d), None, self.dt
+        vs, ws = closed_loop_commands(ctx.e, vd, wd, gains, dt=pdt, limits=self.limits, v_prev=ctx.v_prev,
+                                      w_prev=ctx.w_prev, increments=inc)
+        return Plan(self.name, t, pdt, tuple(vs.tolist()), tuple(ws.tolist()))
 
     def _error_noise(self, own: Pose | RobotState, active, leaders: Mapping[str, RobotState]) -> tuple[float, float] | None:
         """(σ m, σ rad) of the noise in the measured tracking error from the estimates' covariances (own pose and
@@ -184,8 +216,10 @@ class FollowerController:
             total = total + own_cov
         return math.sqrt(0.5 * (total[0, 0] + total[1, 1])), math.sqrt(total[2, 2])
 
-    def _team_path(self, t: float, leaders: Mapping[str, RobotState], active) -> tuple | None:
-        """Desired path over the policy's horizon from a roll-out of the team (see :mod:`rhlf.formation.team`)."""
+    def _team_path(self, t: float, leaders: Mapping[str, RobotState], active,
+                   plans: Mapping[str, Plan] | None = None) -> tuple | None:
+        """Desired path over the policy's horizon from a roll-out of the team (see :mod:`rhlf.formation.team`),
+        the robots with a usable plan along it."""
         n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
         rates = {}
         if self._states is not None and t > self._states[0] and getattr(self.policy, "predict_leader", False):
@@ -197,9 +231,10 @@ class FollowerController:
                     a, al = lim.a_max, lim.alpha_max
                     rates[r] = (min(max((st.v - old.v) / span, -a), a), min(max((st.w - old.w) / span, -al), al))
         self._states = (t, dict(leaders))
-        predicted = predict_team(self.schedule, t, leaders, active.new.leaders, n, pdt, self.bearing, self.limits,
-                                 rates=rates, robot_limits=self.leader_limits)
         needed = active.new.leaders + (active.old.leaders if active.old is not None else ())
+        predicted = predict_team(self.schedule, t, leaders, needed, n, pdt, self.bearing, self.limits,
+                                 rates=rates, robot_limits=self.leader_limits, plans=plans)
         if not all(r in predicted for r in needed):
             return None
-        return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing)
+        guarded = active if self.guard.fallback_leader is not None else None
+        return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing, guarded)

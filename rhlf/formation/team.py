@@ -6,6 +6,10 @@ team is rolled forward instead: robots with no relation (the group leader), or w
 are unknown, keep their current (v, ω) along exact arcs; every other robot is simulated closing on its
 own desired posture with the tracking law at nominal gains, saturated to the limits. The schedule is
 evaluated at each future time, so an upcoming formation switch is part of the prediction.
+
+A robot with a usable cooperative plan (:mod:`rhlf.formation.plan`) is predicted along it instead: its planned
+command at each future time, saturated to its limits from the previous one (which leaves an admissible plan as
+it is and turns a teleoperated leader's current command into the ramp its robot makes towards it).
 """
 from __future__ import annotations
 
@@ -16,14 +20,15 @@ import numpy as np
 
 from rhlf.control.law import Gains, Limits, arc_step, control_law, saturate, tracking_error
 from rhlf.formation.desired import DesiredState, RobotState, desired_state
-from rhlf.formation.graph import Schedule
+from rhlf.formation.graph import ActiveRelation, Schedule
+from rhlf.formation.plan import Plan
 from rhlf.control.geometry import BearingFrame, wrap_angle
 
 #: Gains assumed for a leader that is itself a follower (the best constant gains of the benchmark's grid).
 NOMINAL_LEADER_GAINS = Gains(0.8, 2.5, 32.0)
 
 
-def _needed(schedule: Schedule, names: Sequence[str], times: Sequence[float]) -> list[str]:
+def _needed(schedule: Schedule, names: Sequence[str], times: Sequence[float], planned=frozenset()) -> list[str]:
     out: set[str] = set()
     todo = list(names)
     while todo:
@@ -31,6 +36,8 @@ def _needed(schedule: Schedule, names: Sequence[str], times: Sequence[float]) ->
         if r in out:
             continue
         out.add(r)
+        if r in planned:                  # predicted along its plan: its own leaders are not needed
+            continue
         for t in times:
             rel = schedule.formation_at(t).relations.get(r)
             if rel is not None:
@@ -42,7 +49,8 @@ def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState],
                  dt: float, bearing: BearingFrame, limits: Limits,
                  gains: Gains = NOMINAL_LEADER_GAINS,
                  rates: Mapping[str, tuple[float, float]] | None = None,
-                 robot_limits: Mapping[str, Limits] | None = None) -> dict[str, list[RobotState]]:
+                 robot_limits: Mapping[str, Limits] | None = None,
+                 plans: Mapping[str, Plan] | None = None) -> dict[str, list[RobotState]]:
     """States (pose and the command held over the next period) of ``targets`` at t + k·dt, k = 0..n.
 
     :param states: current states (pose, last applied v m/s and ω rad/s) of every robot known.
@@ -50,15 +58,18 @@ def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState],
     :param rates: measured (dv/dt m/s², dω/dt rad/s²) of robots that are not simulated (e.g. the group
         leader), extrapolated within the limits; default: velocities held.
     :param robot_limits: each robot's own limits, by name; a robot not in it is predicted with ``limits``.
+    :param plans: usable cooperative plans by robot (on the clock of t); those robots follow their plans.
     """
     rates = rates or {}
     own = robot_limits or {}
+    plans = plans or {}
     times = [t, t + n * dt]
-    robots = [r for r in _needed(schedule, targets, times) if r in states]
+    robots = [r for r in _needed(schedule, targets, times, frozenset(plans)) if r in states]
     simulated = {}
     for r in robots:
         rels = [schedule.formation_at(tt).relations.get(r) for tt in times]
-        simulated[r] = all(rel is not None and all(l in robots for l in rel.leaders) for rel in rels)
+        simulated[r] = r not in plans and all(rel is not None and all(l in robots for l in rel.leaders)
+                                              for rel in rels)
     pose = {r: states[r].pose for r in robots}
     cmd = {r: (states[r].v, states[r].w) for r in robots}
     lim = {r: own.get(r, limits) for r in robots}
@@ -67,7 +78,10 @@ def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState],
         tk = t + k * dt
         now: dict[str, RobotState] = {}
         for r in robots:
-            if simulated[r]:
+            plan = plans.get(r)
+            if plan is not None:
+                cmd[r] = saturate(*plan.command(tk), *cmd[r], dt, lim[r])[:2]
+            elif simulated[r]:
                 ds = desired_state(schedule.relation_at(r, tk), now, bearing)
                 v, w = control_law(tracking_error(pose[r], ds.pose), ds.v_d, ds.w_d, gains)
                 cmd[r] = saturate(v, w, *cmd[r], dt, lim[r])[:2]
@@ -82,15 +96,21 @@ def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState],
 
 
 def desired_path(schedule: Schedule, follower: str, t: float, predicted: Mapping[str, list[RobotState]], n: int,
-                 dt: float, bearing: BearingFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 dt: float, bearing: BearingFrame,
+                 active: ActiveRelation | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predicted v_d, ω_d per period (n,) and the desired posture's increments (n, 3) in its own frame.
 
-    ``predicted`` holds the leaders' predicted states for k = 0..n (from :func:`predict_team`).
+    ``predicted`` holds the leaders' predicted states for k = 0..n (from :func:`predict_team`). ``active``: the
+    relation the follower tracks now when it is not the schedule's (the near-singular SSOS fallback of
+    :mod:`rhlf.formation.degenerate`); it is kept while the schedule's relation stays the one it replaced.
     """
     ds: list[DesiredState] = []
     for k in range(n + 1):
         leaders = {r: s[k] for r, s in predicted.items()}
-        ds.append(desired_state(schedule.relation_at(follower, t + k * dt), leaders, bearing))
+        rel = schedule.relation_at(follower, t + k * dt)
+        if active is not None and rel.since == active.since and rel.old is None:
+            rel = active
+        ds.append(desired_state(rel, leaders, bearing))
     vd = np.array([d.v_d for d in ds[:n]])
     wd = np.array([d.w_d for d in ds[:n]])
     inc = np.empty((n, 3))

@@ -9,7 +9,8 @@ the cycles of SIPs lost on the link on the estimator's prediction. Per SIP the c
 1. feeds the odometry (the SIP's continuous pose, m and rad) to the :class:`~rhlf.estimation.estimator.PoseEstimator`,
 2. asks its core (:class:`~rhlf.runtime.cores.FollowerCore` or :class:`~rhlf.runtime.cores.LeaderCore`)
    for the command, and sends it with ``set_velocity`` (zero while holding),
-3. publishes the robot's posture estimate with the SIP's measured (v, ω) on the bus,
+3. publishes the robot's posture estimate with the SIP's measured (v, ω) on the bus, and its cooperative plan
+   (:mod:`rhlf.formation.plan`: a leader's program or current command, a follower's predicted commands),
 4. writes a row to the run log and counts the cycle (the lock-step driver of the demo waits on it).
 
 Steps 3 and 4 never wait for I/O: messages go to the bus through the agent's outbox
@@ -71,7 +72,7 @@ from .calibration_store import CalibrationSession, CalibrationSettings, Calibrat
 from .cores import Decision, FollowerCore, LeaderCore
 from .limits import describe, limits_body, limits_from_body
 from .liveness import ClockOffset, ServerWatch
-from .messages import Message, MessageError, authorised, fix_args, posture_body
+from .messages import Message, MessageError, authorised, fix_args, plan_body, posture_body
 from .outbox import OUTBOX_SIZE, QueuedPublisher
 from .runlog import RunLog
 from .schedule_msg import schedule_from_dict
@@ -216,6 +217,7 @@ class RobotAgent:
         self._closed = False
         self.error: BaseException | None = None
         bus.subscribe("posture", self._on_posture)
+        bus.subscribe("plan", self._on_plan)
         bus.subscribe("status", self._on_status)
         bus.subscribe("fix", self._on_fix)
         bus.subscribe("formation", self._on_formation)
@@ -242,6 +244,10 @@ class RobotAgent:
             self.team.on_posture(msg)
             if isinstance(self.core, FollowerCore) and msg.body.get("limits") is not None:
                 self._learn_limits(msg.sender, limits_from_body(msg.body["limits"]))
+
+    def _on_plan(self, msg: Message) -> None:
+        if msg.sender != self.name and isinstance(self.core, FollowerCore) and self._authorised(msg):
+            self.team.on_plan(msg)
 
     def _learn_limits(self, robot: str, lim: Limits) -> None:
         """Predict ``robot`` with its own limits from now on."""
@@ -516,6 +522,8 @@ class RobotAgent:
         self.latencies_s.append(latency)
         if own is not None:        # after the command: the team's news must not delay this robot's command
             self._publish_posture(t_team, est, sip, d.state)
+        if d.plan is not None:
+            self._publish_plan(d.plan)
         self._set_state(d.state, d.reason)
         self._report_preflight()
         self._log(t_team, own, sip, d, latency)
@@ -548,6 +556,14 @@ class RobotAgent:
             self.bus.publish(Message("posture", self.name, self._seq, t, body))
         except MessageError as exc:
             log.warning("%s: posture not published: %s", self.name, exc)
+
+    def _publish_plan(self, plan) -> None:
+        self._seq += 1
+        body = plan_body(self.name, plan.t0, plan.dt, plan.v, plan.w, plan.known)
+        try:
+            self.bus.publish(Message("plan", self.name, self._seq, plan.t0, body))
+        except MessageError as exc:
+            log.warning("%s: plan not published: %s", self.name, exc)
 
     def _set_state(self, state: str, reason: str) -> None:
         """Keep and publish the state: on every change, and every ``report_period_s`` (so that a restarted

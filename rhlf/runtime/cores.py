@@ -33,6 +33,7 @@ from rhlf.control.gains import FastGains
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.formation.desired import RobotState
 from rhlf.formation.leader import LeaderProgram
+from rhlf.formation.plan import LEADER_PLAN_S, Plan, current_plan, program_plan
 
 from .team_state import TeamView
 
@@ -48,6 +49,8 @@ class Decision:
     row: dict = field(default_factory=dict)
     latch: bool = False
     """This cycle latched a hold that only a resume ends (the agent pauses the schedule)."""
+    plan: Plan | None = None
+    """The robot's cooperative plan on the team clock, to publish (None: none this cycle)."""
 
 
 class FollowerCore:
@@ -128,14 +131,16 @@ class FollowerCore:
             self.controller.reset(v_meas, w_meas)
             self._holding = False
         self._tracked = True
-        cmd = self.controller.step(ts, own, team.states_at(self.controller.leader_names, t))
+        names = self.controller.leader_names
+        plans = {r: p.shifted(-self.t0) for r, p in team.plans(names).items()}
+        cmd = self.controller.step(ts, own, team.states_at(names, t), plans=plans)
         i = cmd.info
         self._last_cmd = (cmd.v, cmd.w)
         row = {"e_x": float(i.error[0]), "e_y": float(i.error[1]), "e_theta": float(i.error[2]),
                "k_x": i.gains.k_x, "k_theta": i.gains.k_theta, "k_y": i.gains.k_y, "x_d": i.desired.x,
                "y_d": i.desired.y, "theta_d": i.desired.theta, "v_d": i.v_d, "w_d": i.w_d,
                "decision_time_s": i.decision_time_s}
-        return Decision(cmd.v, cmd.w, "running", "", row)
+        return Decision(cmd.v, cmd.w, "running", "", row, plan=cmd.plan.shifted(self.t0) if cmd.plan else None)
 
     def _hold(self, state: str, reason: str) -> Decision:
         self._holding = True
@@ -213,9 +218,11 @@ class LeaderCore:
             self._prev = (v_meas, w_meas)
             return Decision(0.0, 0.0, "waiting", "waiting for the group server's start")
         ts = t - self.t0
-        state, reason = "running", ""
+        state, reason, prev, plan = "running", "", self._prev, None
         if self.program is None:
             v, w, state, reason = self._teleop_command(t if mono is None else mono)
+            if state == "running":
+                plan = current_plan(self.name, t, self.dt, v, w)
         else:
             if ts > self.end_s + 1e-9:
                 self.stopped_reason = f"trajectory finished at {self.end_s:g} s"
@@ -224,9 +231,11 @@ class LeaderCore:
             v, w = self.program.command(ts)
             k = self._ramp(t)
             v, w = k * v, k * w
+            plan = program_plan(self.name, self.program, ts, int(round(LEADER_PLAN_S / self.dt)), self.dt,
+                                self.limits, *prev, scale=k).shifted(self.t0)
         v, w, _ = saturate(v, w, *self._prev, self.dt, self.limits)
         self._prev = (v, w)
-        return Decision(v, w, state, reason)
+        return Decision(v, w, state, reason, plan=plan)
 
     def stop(self, reason: str, state: str = "stopped") -> None:
         """Stop (until :meth:`resume`), reporting ``state``."""

@@ -48,6 +48,11 @@ Kinds and their bodies:
     ``target`` (a robot id or ``"*"``), ``action`` (one of :data:`ACTIONS`), ``epoch`` (the server's), for
     ``teleop`` ``v`` (m/s) and ``w`` (rad/s), for ``start`` ``t0`` (s), for ``resume`` optional ``t0`` (s,
     the schedule's origin shifted by the hold).
+``plan`` (an agent, about its own robot, every cycle once it drives: its cooperative plan, see
+    :mod:`rhlf.formation.plan`)
+    ``robot``, ``t0`` (s, team time of the first command), ``dt`` (s, > 0, each command's period), ``v`` and
+    ``w`` (lists of 1–:data:`MAX_PLAN_STEPS` commands, m/s and rad/s, equally long), ``known`` (false: the
+    robot's future is not known, e.g. a teleoperated leader, and ``v``/``w`` are its one current command).
 ``team`` (the group server: every robot's latest posture and who is lost)
     ``postures``: {robot: posture body}, ``lost``: [robot ids], ``formation``: name in force or null.
 
@@ -68,11 +73,15 @@ from typing import Any, Mapping
 VERSION = 1
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 64 * 1024
-KINDS = ("posture", "status", "fix", "formation", "command", "team", "heartbeat", "clock", "preflight")
+KINDS = ("posture", "status", "fix", "formation", "command", "team", "heartbeat", "clock", "preflight", "plan")
 #: Kinds only the configured group server may send.
 SERVER_KINDS = frozenset({"fix", "formation", "command", "team", "heartbeat"})
 #: Kinds an agent sends about its own robot (the body's ``robot`` must be the sender).
-ROBOT_KINDS = frozenset({"posture", "status", "clock", "preflight"})
+ROBOT_KINDS = frozenset({"posture", "status", "clock", "preflight", "plan"})
+#: Most commands in one ``plan`` message (10 s at 0.1 s).
+MAX_PLAN_STEPS = 100
+#: Decimals a plan's commands are sent with (0.1 mm/s, 0.1 mrad/s: below what the robot resolves).
+PLAN_DECIMALS = 4
 HEARTBEAT_STATES = ("waiting", "running", "stopped")
 AGENT_STATES = ("starting", "waiting", "running", "holding", "stopped", "link_lost", "exited")
 ACTIONS = ("start", "stop", "resume", "teleop", "shutdown")
@@ -257,7 +266,26 @@ def _check_team(b: Mapping, where: str) -> None:
         raise MessageError(f"{where}: field 'lost' must be a list of robot ids")
 
 
-_CHECKS = {"posture": _check_posture, "status": _check_status, "fix": _check_fix,
+def _check_plan(b: Mapping, where: str) -> None:
+    _ident(b, "robot", where)
+    _num(b, "t0", where)
+    if not _num(b, "dt", where) > 0:
+        raise MessageError(f"{where}: field 'dt' must be > 0")
+    n = None
+    for k in ("v", "w"):
+        seq = b.get(k)
+        if not isinstance(seq, list) or not 1 <= len(seq) <= MAX_PLAN_STEPS:
+            raise MessageError(f"{where}: field {k!r} must be a list of 1-{MAX_PLAN_STEPS} numbers")
+        if n is not None and len(seq) != n:
+            raise MessageError(f"{where}: fields 'v' and 'w' differ in length ({n}, {len(seq)})")
+        n = len(seq)
+        for i in range(n):
+            _num({"c": seq[i]}, "c", f"{where} {k}[{i}]")
+    if not isinstance(b.get("known", True), bool):
+        raise MessageError(f"{where}: field 'known' must be true or false")
+
+
+_CHECKS = {"plan": _check_plan, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
            "formation": _check_formation, "command": _check_command, "team": _check_team,
            "heartbeat": _check_heartbeat, "clock": _check_clock, "preflight": _check_preflight}
 
@@ -391,3 +419,10 @@ def fix_body(robot: str, t_image: float, x: float, y: float, theta: float | None
     if cov is not None:
         b["cov"] = [[float(v) for v in row] for row in cov]
     return b
+
+
+def plan_body(robot: str, t0: float, dt: float, v, w, known: bool = True) -> dict:
+    """Body of a ``plan`` message: commands v (m/s), w (rad/s) per period dt (s) from team time t0 (s), rounded
+    to :data:`PLAN_DECIMALS`."""
+    return {"robot": robot, "t0": float(t0), "dt": float(dt), "v": [round(float(x), PLAN_DECIMALS) for x in v],
+            "w": [round(float(x), PLAN_DECIMALS) for x in w], "known": bool(known)}

@@ -17,6 +17,7 @@ from typing import Callable, Iterable, Mapping
 from rhlf.control.law import arc_step
 from rhlf.formation.desired import RobotState
 from rhlf.control.geometry import Pose
+from rhlf.formation.plan import Plan
 
 from .messages import Message
 
@@ -56,6 +57,7 @@ class TeamView:
         self.mono = mono
         self._postures: dict[str, PostureRecord] = {}
         self._states: dict[str, tuple[str, str]] = {}
+        self._plans: dict[str, Plan] = {}
         self._lock = threading.Condition()
 
     def on_posture(self, msg: Message) -> None:
@@ -70,6 +72,20 @@ class TeamView:
             self._postures[rec.robot] = rec
             self._states[rec.robot] = (rec.state, "")
             self._lock.notify_all()
+
+    def on_plan(self, msg: Message) -> None:
+        """Keep a robot's cooperative plan (team time), the newest by its start time."""
+        b = msg.body
+        plan = Plan(b["robot"], float(b["t0"]), float(b["dt"]), tuple(b["v"]), tuple(b["w"]), b.get("known", True))
+        with self._lock:
+            old = self._plans.get(plan.robot)
+            if old is None or plan.t0 > old.t0:
+                self._plans[plan.robot] = plan
+
+    def plans(self, robots: Iterable[str]) -> dict[str, Plan]:
+        """The latest plans of the robots that published one (team time; the reader judges their age)."""
+        with self._lock:
+            return {r: self._plans[r] for r in robots if r in self._plans}
 
     def on_status(self, msg: Message) -> None:
         with self._lock:

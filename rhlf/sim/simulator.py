@@ -15,6 +15,7 @@ import numpy as np
 from rhlf.control.law import Limits, P3DX_LIMITS, arc_step, saturate, tracking_error
 from rhlf.formation.desired import RobotState, desired_state
 from rhlf.formation.follower import Command, FollowerController
+from rhlf.formation.plan import LEADER_PLAN_S, Plan, current_plan, program_plan
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.sim.metrics import FollowerMetrics, follower_metrics, metrics_document
 from rhlf.formation.scenario import Scenario
@@ -113,7 +114,8 @@ ControllerFactory = Callable[[str, Scenario, Limits, BearingFrame], Stepper]
 def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | str | None = None,
              duration: float | None = None, limits: Limits = P3DX_LIMITS,
              controllers: Mapping[str, Stepper] | ControllerFactory | None = None,
-             pose_noise: tuple[float, float] | None = None, seed: int = 0) -> SimResult:
+             pose_noise: tuple[float, float] | None = None, seed: int = 0, plans: bool = False,
+             teleop: bool = False) -> SimResult:
     """Run a scenario.
 
     :param gains: gain mode for every follower (``constant``, ``paper``, ``fast``); a label when
@@ -126,6 +128,11 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
         from an estimator, and with that covariance, as an estimator reports it); the logged errors are then the
         controllers' view, the true poses are in ``poses``.
     :param seed: seed of the noise generator.
+    :param plans: the robots exchange cooperative plans (:mod:`rhlf.formation.plan`): each sample every
+        follower's controller is given the plans published at the previous sample (one period old, as over a
+        bus), the group leader's included, and publishes its own.
+    :param teleop: with ``plans``, the group leader drives its program as if teleoperated: its plan is only its
+        current command (its future unknown to the followers).
     """
     frame = BearingFrame(bearing if bearing is not None else scenario.bearing)
     dt = scenario.dt
@@ -147,6 +154,8 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
     gl = scenario.group_leader
     rng = np.random.default_rng(seed)
     cov = None if pose_noise is None else np.diag([pose_noise[0] ** 2, pose_noise[0] ** 2, pose_noise[1] ** 2])
+    published: dict[str, Plan] | None = {} if plans else None
+    n_plan = int(round(LEADER_PLAN_S / dt))
     for k in range(n + 1):
         t = k * dt
         if pose_noise is None:
@@ -157,13 +166,21 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
                             p.theta + sh * rng.standard_normal()) for r, p in poses.items()}
         states = {r: RobotState(seen[r], *vel[r], cov=cov) for r in poses}
         new_vel = {}
+        heard = published
+        published = None if heard is None else {}
         for f in followers:
-            cmd = ctl[f].step(t, seen[f] if cov is None else states[f], states)
+            own = seen[f] if cov is None else states[f]
+            cmd = ctl[f].step(t, own, states) if heard is None else ctl[f].step(t, own, states, plans=heard)
             logs[f].add(cmd)
             new_vel[f] = (cmd.v, cmd.w)
-        v, w = scenario.leader.command(t)
-        v, w, _ = saturate(v, w, *vel[gl], dt, limits)
+            if published is not None and cmd.plan is not None:
+                published[f] = cmd.plan
+        v0, w0 = scenario.leader.command(t)
+        v, w, _ = saturate(v0, w0, *vel[gl], dt, limits)
         new_vel[gl] = (v, w)
+        if published is not None:
+            published[gl] = (current_plan(gl, t, dt, v0, w0) if teleop else
+                             program_plan(gl, scenario.leader, t, n_plan, dt, limits, *vel[gl]))
         for r in poses:
             traj[r][k] = poses[r].as_array()
             cmds[r][k] = new_vel.get(r, (0.0, 0.0))
