@@ -42,6 +42,8 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
     udp_port = 47810
     ids = ["ceiling-1"]          # for vision: the camera workstations' sender ids on the team bus (rhlf camera
                                  # run publishes each camera's fixes under its id; the agents accept them)
+    station = "camera.toml"      # optional, udp or vision: the workstation's configuration (rhlf camera run's):
+                                 # the server's preflight checks every camera's calibration file in it
     latency_s = 0.2              # emulated only
     noise_std_m = 0.01
     frame_rate_hz = 5.0
@@ -158,6 +160,9 @@ class CameraConfig:
     seed: int = 1
     ids: tuple[str, ...] = ()
     """Sender ids of the camera workstations on the team bus (source ``vision``)."""
+    station: str | None = None
+    """The camera workstation's configuration file (sources ``udp`` and ``vision``), whose calibrations the
+    group server's preflight checks (:mod:`rhlf.runtime.camera_preflight`)."""
 
 
 @dataclass(frozen=True)
@@ -370,11 +375,15 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
     return BusConfig(backend, server, agent, key)
 
 
-def _camera(d: Mapping) -> CameraConfig:
+def _camera(d: Mapping, base: Path) -> CameraConfig:
     w = "camera."
     _unknown(d, {"source", "udp_host", "udp_port", "latency_s", "noise_std_m", "noise_std_rad", "frame_rate_hz",
-                 "seed", "ids"}, w)
+                 "seed", "ids", "station"}, w)
     source = _str(d, "source", w, "emulated", CAMERA_SOURCES)
+    station = _file(d, "station", w, base)
+    if station is not None and source not in ("udp", "vision"):
+        raise ConfigError(f"{w}station", f"only for the udp and vision cameras (the workstation's calibrations); "
+                                         f"camera.source is {source}")
     ids = d.get("ids", [])
     if not isinstance(ids, list) or not all(isinstance(i, str) and _ID.match(i) for i in ids):
         raise ConfigError(f"{w}ids", f"must be a list of sender ids of 1-64 characters [A-Za-z0-9_.-], got {ids!r}")
@@ -386,7 +395,7 @@ def _camera(d: Mapping) -> CameraConfig:
     except ValueError:
         if host != "localhost":
             raise ConfigError(f"{w}udp_host", f"must be an IP address, got {host!r}") from None
-    return CameraConfig(source=source, udp_host=host, ids=tuple(ids),
+    return CameraConfig(source=source, udp_host=host, ids=tuple(ids), station=station,
                         udp_port=_int(d, "udp_port", w, 47810, 1, 65535),
                         latency_s=_num(d, "latency_s", w, 0.2, lo=0.0),
                         noise_std_m=_num(d, "noise_std_m", w, 0.01, lo=0.0),
@@ -564,7 +573,7 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         raise ConfigError("team.clock", f"virtual time needs every robot emulated (emu://), but {real} is on "
                                         f"{robots[real].port}")
     leader_source, program = _leader(_table(d, "leader", ""), scenario, base)
-    camera = _camera(_table(d, "camera", ""))
+    camera = _camera(_table(d, "camera", ""), base)
     for i, cam in enumerate(camera.ids):
         if cam in robots or cam == server_id:
             raise ConfigError(f"camera.ids[{i}]", f"{cam!r} is already the id of {'a robot' if cam in robots else 'the server'}")

@@ -171,7 +171,8 @@ class EmulatedTeam:
         return GroupServer(self.server_id, self._new_bus(self.server_id), self.scenario.schedule, self.clock.now,
                            lost_after_s=self.settings.lost_after_s,
                            camera_poll=camera_poll(self.camera) if self.vision is None else None,
-                           start_delay_s=self.scenario.dt, epoch=epoch)
+                           start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
+                           camera_ids=self.vision.ids if self.vision is not None else ())
 
     def kill_server(self) -> None:
         """Fault: the group server dies (as by SIGKILL): no more heartbeats, fixes or commands."""

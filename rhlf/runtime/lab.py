@@ -208,6 +208,14 @@ def _progress(stream: TextIO | None):
     return report
 
 
+def _camera_check(cfg: LabConfig):
+    """The camera workstation's calibrations as the server's preflight check, when the config names it."""
+    if cfg.camera.station is None:
+        return None
+    from .camera_preflight import CameraPreflight
+    return CameraPreflight(cfg.camera.station, cfg.scenario.schedule.robots, cfg.camera.ids)
+
+
 def _camera_source(cfg: LabConfig, server: GroupServer, truth=None, clock=None):
     """Start the configured camera source feeding ``server``; returns (poll function or None, closer)."""
     c = cfg.camera
@@ -337,7 +345,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                  lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt,
                                  heartbeat_period_s=cfg.heartbeat_period_s, config_hash=cfg.config_hash,
                                  code_version=code_version(), camera_required=cfg.camera.source != "none",
-                                 camera_ids=cfg.camera.ids)
+                                 camera_ids=cfg.camera.ids, camera_check=_camera_check(cfg))
             truth = None
             if emulator is not None:
                 port_to_name = {cfg.robots[n].port[len("emu://"):]: n for n in names if cfg.robots[n].emulated}

@@ -64,17 +64,18 @@ class GroupServer:
                  auto_start: bool = True, heartbeat_period_s: float = 0.1, epoch: str | None = None,
                  config_hash: str = "", code_version: str = "", preflight: bool = True,
                  camera_required: bool = False, camera_check: Callable[[], list[str]] | None = None,
-                 mono: Callable[[], float] | None = None, camera_ids: tuple[str, ...] = ()) -> None:
+                 mono: Callable[[], float] | None = None, camera_ids: tuple[str, ...] = (),
+                 marker_window_s: float = 2.0) -> None:
         """
         :param mono: the server's monotonic clock (s) for arrival times and its own timers (default ``now``).
         :param epoch: this server's epoch (default: 16 random hex digits, new at every start).
         :param preflight: wait for every agent's passing ``preflight`` report before the start.
         :param camera_required: a camera is configured: the start also waits until every robot's marker
-            was seen (a fix of it arrived).
+            was seen lately (a fix of it arrived within ``marker_window_s``, s of ``mono``).
         :param camera_ids: sender ids of camera workstations whose ``fix`` messages reach the agents directly
             (camera source ``vision``); their fixes count as markers seen.
-        :param camera_check: optional, the camera's own preflight (e.g. its calibration present): a list of
-            problems, empty when it passes.
+        :param camera_check: optional, the camera's own preflight before the start (its calibration present:
+            :class:`~rhlf.runtime.camera_preflight.CameraPreflight`): a list of problems, empty when it passes.
         """
         if not 0 < heartbeat_period_s <= 0.2:
             raise ValueError(f"heartbeat_period_s must be in (0, 0.2] s (at least 5 Hz), got {heartbeat_period_s}")
@@ -109,7 +110,9 @@ class GroupServer:
         self.reports: dict[str, dict] = {}
         """Every robot's latest ``preflight`` report body."""
         self.status_bodies: dict[str, dict] = {}
-        self.marker_seen: set[str] = set()
+        self.marker_window_s = marker_window_s
+        self.marker_seen: dict[str, float] = {}
+        """Robot -> when (s, ``mono``) the latest camera fix of it arrived."""
         self._echo: dict[str, list[float]] = {}
         self._paused_at: float | None = None
         self._hold_announced = False
@@ -160,7 +163,7 @@ class GroupServer:
     def _on_camera_fix(self, msg: Message) -> None:
         if msg.sender in self.camera_ids and msg.body["robot"] in self.schedule.robots:
             with self._lock:
-                self.marker_seen.add(msg.body["robot"])
+                self.marker_seen[msg.body["robot"]] = self.mono()
 
     def _on_preflight(self, msg: Message) -> None:
         if self._from_robot(msg):
@@ -273,14 +276,20 @@ class GroupServer:
 
     def preflight_problems(self) -> list[str]:
         """Why the run may not start yet: every agent's failed checks, a configuration or code differing from
-        the server's, a robot whose marker the camera has not seen; each names the machine, robot and fix."""
+        the server's; before the start also a robot whose marker the camera has not seen within
+        ``marker_window_s`` and the camera's own problems (``camera_check``). Each names the machine (or the
+        camera), the robot and the fix."""
         if not self.preflight:
             return []
         out: list[str] = []
+        before_start = self.t0 is None
+        now = self.mono()
         with self._lock:
             reports = dict(self.reports)
-            seen = set(self.marker_seen)
+            seen = dict(self.marker_seen)
         for r in self.schedule.robots:
+            if self.camera_required and before_start:
+                out.extend(self._marker_problem(r, seen.get(r), now))
             rep = reports.get(r)
             if rep is None:
                 out.append(f"{r}: no preflight report yet: start its agent (rhlf run CONFIG --role agent --robot {r})"
@@ -294,13 +303,19 @@ class GroupServer:
             if rep.get("code_version") != self.code_version:
                 out.append(f"{where}: code version {rep.get('code_version')!r} differs from the server's "
                            f"{self.code_version!r}: install the same version on both machines")
-            if self.camera_required and r not in seen:
-                cams = ", ".join(self.camera_ids) if self.camera_ids else f"the camera on {self.machine}"
-                out.append(f"{r}: its marker is not seen by {cams}: put the robot in the camera's field of view "
-                           "with its marker uncovered")
-        if self.camera_check is not None:
+        if self.camera_check is not None and before_start:
             out.extend(self.camera_check())
         return out
+
+    def _marker_problem(self, robot: str, seen_at: float | None, now: float) -> list[str]:
+        """Robot's marker not seen by the camera within ``marker_window_s`` of ``now`` (s, ``mono``)."""
+        if seen_at is not None and now - seen_at <= self.marker_window_s + 1e-9:
+            return []
+        cams = ", ".join(self.camera_ids) if self.camera_ids else f"the camera on {self.machine}"
+        when = "yet" if seen_at is None else (f"for {now - seen_at:.1f} s (within {self.marker_window_s:g} s before "
+                                              "the start)")
+        return [f"{robot}: its marker not seen by {cams} {when}: put the robot in the camera's field of view with its "
+                "marker uncovered"]
 
     def _heartbeat(self, now: float) -> None:
         if now - self._last_heartbeat < self.heartbeat_period_s - 1e-9:
@@ -325,7 +340,7 @@ class GroupServer:
                 self._send("fix", fix_body(f.robot, f.t_image, f.x, f.y, f.theta, f.std_m, f.std_rad))
                 self.fixes_sent += 1
                 with self._lock:
-                    self.marker_seen.add(f.robot)
+                    self.marker_seen[f.robot] = mono
         if now - self._last_formation >= self.formation_period_s - 1e-9:
             self._send("formation", {"t0": self.t0 if self.t0 is not None else 0.0,
                                      "schedule": schedule_to_dict(self.schedule)})
