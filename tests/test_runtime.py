@@ -269,7 +269,7 @@ def test_agents_accept_orders_only_from_the_group_server(caplog):
 
 def test_team_without_camera_starts_from_the_initial_poses(tmp_path):
     with EmulatedTeam(STOP, TeamSettings(gains="constant")) as team:
-        team.server.camera_poll = None
+        team.server.camera_poll, team.server.camera_required = None, False     # no camera
         for n, a in team.agents.items():
             a.initial_pose = STOP.robots[n]
         out = team.run(3.0)
