@@ -66,8 +66,10 @@ RULES = [
     ("rhlf/sim", ["rhlf.runtime"], "the simulation never imports the runtime"),
     ("rhlf/vision", ["aria_link", "rhlf.runtime", "aria_tools", "socket"],
      "the camera workstation's library knows images and the floor: no robot link, no team runtime, no network"),
+    ("rhlf/recording", ["aria_link.client", "aria_link.emulator", "aria_link.protocol", "serial"],
+     "a recording is written from what the runtime hands it and read back as data: no robot link of its own"),
 ]
-RHLF_MATH = [p for p in sources("rhlf") if "runtime" not in p.relative_to(ROOT).parts]
+RHLF_MATH = [p for p in sources("rhlf") if not {"runtime", "recording"} & set(p.relative_to(ROOT).parts)]
 CASES = [(p, forbidden, why) for folder, forbidden, why in RULES for p in sources(folder)]
 CASES += [(p, ["aria_link", "serial", "socket", "aria_tools"], "rhlf's math knows nothing of aria_link")
           for p in RHLF_MATH]

@@ -73,6 +73,7 @@ from .cores import Decision, FollowerCore, LeaderCore
 from .limits import describe, limits_body, limits_from_body
 from .liveness import ClockOffset, ServerWatch
 from .messages import Message, MessageError, authorised, fix_args, plan_body, posture_body
+from .observer import RunObserver
 from .outbox import OUTBOX_SIZE, QueuedPublisher
 from .runlog import RunLog
 from .schedule_msg import schedule_from_dict
@@ -153,8 +154,9 @@ class RobotAgent:
     def __init__(self, name: str, robot, bus: TeamBus, core: FollowerCore | LeaderCore,
                  settings: AgentSettings | None = None, runlog: RunLog | None = None,
                  truth: Callable[[], tuple[float, float, float]] | None = None,
-                 initial_pose: Pose | None = None) -> None:
+                 initial_pose: Pose | None = None, observer: RunObserver | None = None) -> None:
         """
+        :param observer: told of every cycle, camera fix and event (a recorder: :mod:`rhlf.runtime.observer`).
         :param robot: a connected client (``Robot.connect(...)``); the agent owns it and closes it.
         :param initial_pose: world pose (m, rad) to start the estimator from at the first SIP, for a team
             without a camera (robots placed by hand); otherwise the first camera fix initialises it.
@@ -170,6 +172,7 @@ class RobotAgent:
         the outbox its time stamp would wait in the queue)."""
         self.core = core
         self.runlog = runlog
+        self.observer = observer
         self.truth = truth
         self.initial_pose = initial_pose
         self.role = "follower" if isinstance(core, FollowerCore) else "leader"
@@ -267,7 +270,9 @@ class RobotAgent:
         # a camera workstation's own fix carries its latency (calibration learns it per camera); the server's: ""
         camera = msg.sender if msg.sender in self.settings.camera_ids else None
         t_image, *rest = fix_args(b, est.fix_std_m, est.fix_std_rad)
-        self.estimator.add_fix(t_image - self.clock_offset.offset_s, *rest, camera=camera)   # on this clock
+        outcome = self.estimator.add_fix(t_image - self.clock_offset.offset_s, *rest, camera=camera)   # on this clock
+        if self.observer is not None:
+            self.observer.fix(self, self.team_now(), b, msg.sender, outcome)
 
     def _on_formation(self, msg: Message) -> None:
         if not self._authorised(msg) or not isinstance(self.core, FollowerCore):
@@ -526,7 +531,9 @@ class RobotAgent:
             self._publish_plan(d.plan)
         self._set_state(d.state, d.reason)
         self._report_preflight()
-        self._log(t_team, own, sip, d, latency)
+        row = self._log(t_team, own, sip, d, latency)
+        if self.observer is not None:
+            self.observer.cycle(self, t_team, sip, est, d, row)
         with self._cond:
             self.cycles += 1
             self._cond.notify_all()
@@ -688,24 +695,29 @@ class RobotAgent:
         t = self.team_now()
         self.events.append((t, text))
         log.info("%s at %.2f s: %s", self.name, t, text)
+        if self.observer is not None:
+            self.observer.event(self, t, text)
 
-    def _log(self, t: float, own: Pose | None, sip, d: Decision, latency: float) -> None:
-        if self.runlog is None:
-            return
+    def _log(self, t: float, own: Pose | None, sip, d: Decision, latency: float) -> dict | None:
+        """Write the cycle's run-log row (when there is a log) and return it; None before the start."""
+        if self.runlog is None and self.observer is None:
+            return None
         t0 = self.core.t0
         if t0 is not None and self.paused_at is not None:
             t = t0 + self.paused_at          # schedule time stands still while paused: the log stays in order
         row = {"t": t - t0 if t0 is not None else t - 1e6, "robot": self.name, "role": self.role, "state": d.state,
                "v": sip.v, "w": sip.w, "v_cmd": d.v, "w_cmd": d.w, "latency_s": latency, "reason": d.reason}
         if t0 is None:
-            return  # nothing to plot before the start; the events record it
+            return None  # nothing to plot before the start; the events record it
         if own is not None:
             row.update(x=own.x, y=own.y, theta=own.theta)
         if self.truth is not None:
             xt, yt, tht = self.truth()
             row.update(x_true=xt, y_true=yt, theta_true=tht)
         row.update(d.row)
-        self.runlog.write(row)
+        if self.runlog is not None:
+            self.runlog.write(row)
+        return row
 
     # ------------------------------------------------------------------ lifecycle
     def drain_outbox(self, timeout_s: float) -> bool:

@@ -14,7 +14,8 @@ emulated P3-DX followers, each on its own emulated serial link through the ARCOS
 ceiling camera, the estimators, the team bus and the group server, in virtual time in lock-step.
 
 Output folder: one CSV log per experiment (``A_switch_constant.csv``, written as the run goes and flushed
-every second), ``summary.json`` (a list of one document per experiment, the shape of ``rhlf simulate --json``
+every second), its MCAP recording (``A_switch_constant.mcap``, docs/recording.md; with the ``record`` extra),
+``summary.json`` (a list of one document per experiment, the shape of ``rhlf simulate --json``
 plus the run's own fields; see :mod:`rhlf.runtime.report`), and PNG figures when matplotlib is installed.
 """
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Callable, Mapping, TextIO
 from rhlf.formation.scenario import load_scenario
 
 from .emulated import CameraSettings, EmulatedTeam, TeamSettings
+from .recorder import closing_recording, open_recording, run_metadata
 from .plots import PLOT_HINT, plot_run, plotting_available
 from .report import run_document, summary_table
 from .runlog import RunLog, read_run_csv
@@ -108,9 +110,10 @@ class Progress:
 def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | None = None,
                    settings: TeamSettings | None = None, progress: Progress | None = None,
                    plots: bool = True, on_team: Callable[[EmulatedTeam], None] | None = None,
-                   during: Callable[[EmulatedTeam, float], None] | None = None) -> ExperimentResult:
+                   during: Callable[[EmulatedTeam, float], None] | None = None,
+                   record: bool = True) -> ExperimentResult:
     """Run one experiment; ``on_team`` sees the team before it starts, ``during(team, t)`` after every cycle
-    (fault injection in tests)."""
+    (fault injection in tests); ``record``: also write its MCAP recording (when the ``record`` extra is there)."""
     scenario = load_scenario(exp.scenario)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -118,7 +121,11 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
     s.gains = exp.gains
     csv_path = out / f"{exp.stem}.csv"
     wall0 = time.perf_counter()
-    with RunLog(csv_path) as runlog, EmulatedTeam(scenario, s, runlog) as team:
+    recording = open_recording(out / f"{exp.stem}.mcap", run_metadata(
+        f"demo {exp.key}", exp.scenario, exp.gains, (s.bearing or scenario.bearing).value, scenario.dt, exp.title,
+        seeds={"emulator": s.seed, "camera": s.camera.seed})) if record else None
+    with closing_recording(recording), RunLog(csv_path) as runlog, \
+            EmulatedTeam(scenario, s, runlog, recording=recording) as team:
         if on_team is not None:
             on_team(team)
         if progress is not None:

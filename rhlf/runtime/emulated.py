@@ -123,8 +123,11 @@ class EmulatedTeam:
     """A scenario's team on the emulator (see the module docstring). Use as a context manager."""
 
     def __init__(self, scenario: Scenario, settings: TeamSettings | None = None, runlog: RunLog | None = None,
-                 bus_factory: Callable[[str], TeamBus] | None = None, server_id: str = "server") -> None:
+                 bus_factory: Callable[[str], TeamBus] | None = None, server_id: str = "server",
+                 recording=None) -> None:
         """
+        :param recording: a :class:`rhlf.recording.RunRecording` (every agent's cycles, the links' bytes, the
+            server's bus traffic, on the virtual clock), or None.
         :param bus_factory: makes the bus endpoint of the server (called with ``server_id``) and of each robot
             (called with its name); default: endpoints on one :class:`InProcessHub` (:attr:`hub`).
         """
@@ -132,6 +135,9 @@ class EmulatedTeam:
         self.settings = s = settings or TeamSettings()
         self.runlog = runlog
         self.clock = VirtualClock()
+        self.recording = recording
+        if recording is not None:
+            recording.now = self.clock.now
         prefix = f"rhlf{next(_instance)}-{id(self):x}-"
         specs = emulated_robots(scenario, list(scenario.robots), s.profiles, s.faults)
         self.emulator = Emulator(specs, "inproc", clock=self.clock, seed=s.seed, inproc_prefix=prefix,
@@ -168,7 +174,10 @@ class EmulatedTeam:
 
     # ------------------------------------------------------------------ set-up
     def _new_server(self, epoch: str | None = None) -> GroupServer:
-        return GroupServer(self.server_id, self._new_bus(self.server_id), self.scenario.schedule, self.clock.now,
+        bus = self._new_bus(self.server_id)
+        if self.recording is not None:
+            bus.subscribe(None, self.recording.on_bus)
+        return GroupServer(self.server_id, bus, self.scenario.schedule, self.clock.now,
                            lost_after_s=self.settings.lost_after_s,
                            camera_poll=camera_poll(self.camera) if self.vision is None else None,
                            start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
@@ -197,7 +206,8 @@ class EmulatedTeam:
         emu = self.emulator
         urls = emu.urls
         done = emu.call_advancing({name: (lambda u=url, n=name: Robot.connect(
-            u, clock=self.clock, name=n, handle_signals=False, profile=self.settings.profiles.get(n)))
+            u, clock=self.clock, name=n, handle_signals=False, profile=self.settings.profiles.get(n),
+            capture=self.recording.link(n) if self.recording is not None else None))
             for name, url in urls.items()}, step_s=0.01, timeout_s=30.0)
         self.robots.update(done.results)
         if done.unfinished:
@@ -233,7 +243,8 @@ class EmulatedTeam:
             truth = (lambda n=name: self.emulator[n].true_pose)
             cal = s.calibration.get(name) if s.calibration is not None else None
             self.agents[name] = RobotAgent(name, self.robots[name], self._new_bus(name), core,
-                                           replace(settings, calibration=cal), self.runlog, truth)
+                                           replace(settings, calibration=cal), self.runlog, truth,
+                                           observer=self.recording)
 
     # ------------------------------------------------------------------ lock-step
     def _sip_lost(self, name: str, expected_bytes: int, sips_before: int) -> bool:

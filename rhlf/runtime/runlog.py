@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 COLUMNS = ("t", "robot", "role", "state", "x", "y", "theta", "x_true", "y_true", "theta_true", "v", "w",
            "v_cmd", "w_cmd", "e_x", "e_y", "e_theta", "k_x", "k_theta", "k_y", "x_d", "y_d", "theta_d", "v_d",
            "w_d", "decision_time_s", "latency_s", "reason")
-_TEXT = {"robot", "role", "state", "reason"}
+TEXT_COLUMNS = frozenset({"robot", "role", "state", "reason"})
+"""The columns that hold text (the others are numbers, empty where they do not apply)."""
+_TEXT = TEXT_COLUMNS
 #: Longest time (wall clock, s) a written row may wait before it reaches the operating system.
 FLUSH_EVERY_S = 1.0
 #: Longest time (s) between two fsyncs of a log (the file on the disk itself, not only in the OS's cache).

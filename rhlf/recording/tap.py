@@ -1,0 +1,257 @@
+"""A run's recording: what one process of a run sees, turned into the channels of an MCAP file.
+
+:class:`RunRecording` is the process's :class:`~rhlf.runtime.observer.RunObserver` (every agent of the process
+reports to it), a capture of each robot's link (:meth:`RunRecording.link`, handed to ``Robot.connect(capture=)``:
+the raw bytes both ways, as ``aria-capture`` records them), a subscriber of the team bus
+(:meth:`RunRecording.on_bus`) and a handler of the diagnostic log (:meth:`RunRecording.log_handler`). Every
+call only builds a small dict and queues it (:class:`~rhlf.recording.writer.McapRecorder`); nothing here waits.
+
+Channels (``NAME`` a robot; JSON unless said; one message per control cycle per robot where marked *):
+
+==========================  ======================  ==================================================
+``/NAME/sip`` *             rhlf.Sip                the decoded SIP: odometry, velocities, battery, sonar
+``/NAME/control`` *         rhlf.Control            the run log's row: command sent, state, tracking
+                                                    errors, gains, desired posture and motion, timings
+``/NAME/estimate`` *        rhlf.Estimate           the estimate with its 3 x 3 covariance
+``/NAME/pose`` *            foxglove.PoseInFrame    the estimate, for the floor view
+``/NAME/desired``           foxglove.PoseInFrame    a follower's desired posture (while it tracks)
+``/tf`` *                   foxglove.FrameTransform frame ``NAME`` in ``floor``
+``/scene`` *                foxglove.SceneUpdate    the robots' bodies and desired postures
+``/NAME/fix``               rhlf.Fix                every camera fix and the estimator's verdict
+``/NAME/state``             rhlf.State              the agent's events: state changes, start, stop...
+``/NAME/link``              rhlf.LinkBytes          raw link bytes (rx, tx) and link events
+``/NAME/clock``             rhlf.ClockOffset        the measured clock offset to the group server
+``/bus/KIND/SENDER``        rhlf.BusMessage         every team-bus message this process receives
+``/log``                    foxglove.Log            the process's diagnostic log
+``/ros/NAME/odom`` *        nav_msgs/Odometry       (``ros2=True``) CDR
+``/ros/NAME/cmd_vel`` *     geometry_msgs/Twist     (``ros2=True``) CDR
+``/ros/NAME/sonar``         sensor_msgs/Range       (``ros2=True``) CDR, each sonar reading
+==========================  ======================  ==================================================
+"""
+from __future__ import annotations
+
+import base64
+import logging
+import math
+from pathlib import Path
+from typing import Callable, Mapping
+
+from rhlf.runtime.observer import RunObserver
+
+from . import ros2
+from .schemas import finite_or_none, frame_transform, log_message, pose_in_frame, robot_entity, scene_update
+from .writer import McapRecorder
+
+log = logging.getLogger(__name__)
+
+_ROW_NUMBERS = ("x", "y", "theta", "x_true", "y_true", "theta_true", "v", "w", "v_cmd", "w_cmd", "e_x", "e_y",
+                "e_theta", "k_x", "k_theta", "k_y", "x_d", "y_d", "theta_d", "v_d", "w_d", "decision_time_s",
+                "latency_s")
+
+
+class LinkTap:
+    """A robot link's capture into the recording (the interface of :class:`aria_link.link.CaptureWriter`):
+    each record keeps the link clock's time exactly (``t_link``, for a replay) and is stamped with team time
+    (the link clock plus :attr:`offset_s`, the agent's measured offset)."""
+
+    def __init__(self, recorder: McapRecorder, robot: str) -> None:
+        self._rec = recorder
+        self.topic = f"/{robot}/link"
+        self.offset_s = 0.0
+        self.records = 0
+        self.closed = False
+
+    def _put(self, t: float, kind: str, data: bytes = b"", info: str = "") -> None:
+        self.records += 1
+        self._rec.write(self.topic, "rhlf.LinkBytes", t + self.offset_s,
+                        {"t_link": t, "kind": kind, "data": base64.b64encode(data).decode("ascii"), "info": info})
+
+    def rx(self, t: float, data: bytes) -> None:
+        if data:
+            self._put(t, "rx", bytes(data))
+
+    def tx(self, t: float, data: bytes) -> None:
+        if data:
+            self._put(t, "tx", bytes(data))
+
+    def event(self, t: float, kind: str, info: str = "") -> None:
+        if kind not in ("open", "baud", "close", "mark"):
+            raise ValueError(f"capture event kind {kind!r} is not open, baud, close or mark")
+        self._put(t, kind, info=" ".join(info.split()))
+
+    def mark(self, t: float, text: str) -> None:
+        self.event(t, "mark", text)
+
+    def close(self) -> None:  # the recording closes the file
+        self.closed = True
+
+
+class _LogHandler(logging.Handler):
+    """Diagnostic log records into ``/log`` (queued; team time from ``now``)."""
+
+    def __init__(self, recorder: McapRecorder, now: Callable[[], float], level: int) -> None:
+        super().__init__(level)
+        self._rec, self._now = recorder, now
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self._rec.write("/log", "foxglove.Log", self._now(),
+                            log_message(self._now(), record.levelname, record.getMessage(), record.name,
+                                        record.pathname, record.lineno))
+        except Exception:  # noqa: BLE001 - logging must never fail the caller
+            self.handleError(record)
+
+
+class RunRecording(RunObserver):
+    """The recording of one process of a run (see the module docstring). ``now``: team time (s) for what has
+    no time of its own (log records, bus messages' arrival)."""
+
+    def __init__(self, path: str | Path, now: Callable[[], float], ros2_channels: bool = False,
+                 metadata: Mapping[str, Mapping[str, object]] | None = None) -> None:
+        self.recorder = McapRecorder(path)
+        self.path = self.recorder.path
+        self.now = now
+        self.ros2 = ros2_channels
+        self.links: dict[str, LinkTap] = {}
+        self._index: dict[str, int] = {}
+        self._clock_samples: dict[str, int] = {}
+        self._described: set[str] = set()
+        self._handler: _LogHandler | None = None
+        self.errors = 0
+        for name, data in (metadata or {}).items():
+            self.recorder.metadata(name, data)
+
+    # ------------------------------------------------------------------ sources
+    def link(self, robot: str) -> LinkTap:
+        """The capture for ``robot``'s link (``Robot.connect(capture=recording.link(name))``)."""
+        tap = self.links.get(robot)
+        if tap is None:
+            tap = self.links[robot] = LinkTap(self.recorder, robot)
+        return tap
+
+    def log_handler(self, level: int = logging.INFO) -> logging.Handler:
+        """A logging handler writing ``/log`` (attach it to the root logger for the run)."""
+        if self._handler is None:
+            self._handler = _LogHandler(self.recorder, self.now, level)
+        return self._handler
+
+    def on_bus(self, msg) -> None:
+        """A team-bus subscriber (``bus.subscribe(None, recording.on_bus)``): every message as it arrived."""
+        self.recorder.write(f"/bus/{msg.kind}/{msg.sender}", "rhlf.BusMessage", self.now(),
+                            {"kind": msg.kind, "sender": msg.sender, "seq": msg.seq, "t": msg.t, "body": msg.body})
+
+    # ------------------------------------------------------------------ RunObserver
+    def _robot_index(self, name: str) -> int:
+        return self._index.setdefault(name, len(self._index))
+
+    def cycle(self, agent, t_team: float, sip, estimate, decision, row: dict | None) -> None:
+        try:
+            self._cycle(agent, t_team, sip, estimate, decision, row)
+        except Exception:  # noqa: BLE001 - a recording must never stop a robot
+            self.errors += 1
+            if self.errors in (1, 100):
+                log.exception("recording %s: a cycle of %s not recorded", self.path.name, agent.name)
+
+    def _cycle(self, agent, t: float, sip, est, d, row: dict | None) -> None:
+        name, rec = agent.name, self.recorder
+        if name not in self._described:
+            self._described.add(name)
+            rec.metadata(f"robot/{name}", robot_metadata(agent))
+        tap = self.links.get(name)
+        if tap is not None:
+            tap.offset_s = agent.clock_offset.offset_s
+        self._sip(name, t, sip)
+        control = {"t": t, "t_schedule": None if row is None else row["t"], "role": agent.role, "state": d.state,
+                   "reason": d.reason, "v": sip.v, "w": sip.w, "v_cmd": d.v, "w_cmd": d.w}
+        if row is not None:
+            control.update({k: finite_or_none(row.get(k)) for k in _ROW_NUMBERS})
+        rec.write(f"/{name}/control", "rhlf.Control", t, control)
+        entities = []
+        i = self._robot_index(name)
+        if est is not None:
+            rec.write(f"/{name}/estimate", "rhlf.Estimate", t,
+                      {"t": t, "x": est.x_m, "y": est.y_m, "theta": est.theta_rad, "v": sip.v, "w": sip.w,
+                       "covariance": [float(c) for c in est.cov.ravel()]})
+            rec.write(f"/{name}/pose", "foxglove.PoseInFrame", t, pose_in_frame(t, est.x_m, est.y_m, est.theta_rad))
+            rec.write("/tf", "foxglove.FrameTransform", t, frame_transform(t, name, est.x_m, est.y_m, est.theta_rad))
+            entities.append(robot_entity(t, name, i, est.x_m, est.y_m, est.theta_rad))
+            if self.ros2:
+                rec.write_ros2(f"/ros/{name}/odom", "nav_msgs/Odometry", t,
+                               ros2.odometry(t, name, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w,
+                                             [float(c) for c in est.cov.ravel()]))
+        if row is not None and row.get("x_d") is not None and math.isfinite(row["x_d"]):
+            rec.write(f"/{name}/desired", "foxglove.PoseInFrame", t,
+                      pose_in_frame(t, row["x_d"], row["y_d"], row["theta_d"]))
+            entities.append(robot_entity(t, name, i, row["x_d"], row["y_d"], row["theta_d"], "desired"))
+        if entities:
+            rec.write("/scene", "foxglove.SceneUpdate", t, scene_update(entities))
+        if self.ros2:
+            rec.write_ros2(f"/ros/{name}/cmd_vel", "geometry_msgs/Twist", t, ros2.twist(d.v, d.w))
+        self._clock(agent, t)
+
+    def _sip(self, name: str, t: float, sip) -> None:
+        if sip.pose is None:        # a lost SIP: the cycle ran on the prediction
+            return
+        x, y, th = sip.pose
+        self.recorder.write(f"/{name}/sip", "rhlf.Sip", t, {
+            "t": t, "t_robot": sip.t, "x": x, "y": y, "theta": th, "v": sip.v, "w": sip.w,
+            "left_wheel": sip.left_wheel, "right_wheel": sip.right_wheel, "battery": sip.battery,
+            "stalled": bool(sip.stalled), "motors_enabled": bool(sip.motors_enabled), "estop": bool(sip.estop),
+            "sonar": [finite_or_none(r) for r in sip.sonar]})
+        if self.ros2:
+            for n in sip.sonar_updated:
+                r = sip.sonar[n] if n < len(sip.sonar) else None
+                if r is not None:
+                    self.recorder.write_ros2(f"/ros/{name}/sonar", "sensor_msgs/Range", t,
+                                             ros2.sonar_range(t, name, n, r))
+
+    def _clock(self, agent, t: float) -> None:
+        co = agent.clock_offset
+        n = co.samples
+        if n == self._clock_samples.get(agent.name, 0):
+            return
+        self._clock_samples[agent.name] = n
+        best = co.best()
+        if best is not None:
+            self.recorder.write(f"/{agent.name}/clock", "rhlf.ClockOffset", t,
+                                {"t": t, "offset_s": best.offset_s, "delay_s": best.delay_s, "samples": n})
+
+    def fix(self, agent, t_team: float, body: dict, sender: str, outcome) -> None:
+        self.recorder.write(f"/{agent.name}/fix", "rhlf.Fix", t_team, {
+            "t": t_team, "t_image": body.get("t_image"), "x": body.get("x"), "y": body.get("y"),
+            "theta": body.get("theta"), "camera": body.get("camera", "") or "", "sender": sender,
+            "outcome": getattr(outcome, "value", str(outcome))})
+
+    def event(self, agent, t_team: float, text: str) -> None:
+        self.recorder.write(f"/{agent.name}/state", "rhlf.State", t_team,
+                            {"t": t_team, "robot": agent.name, "state": agent.state, "text": text})
+
+    # ------------------------------------------------------------------ end
+    @property
+    def dropped(self) -> int:
+        return self.recorder.dropped
+
+    def close(self) -> None:
+        """Detach the log handler (if attached to the root logger) and close the file."""
+        if self._handler is not None:
+            logging.getLogger().removeHandler(self._handler)
+        self.recorder.close()
+
+    def __enter__(self) -> "RunRecording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def robot_metadata(agent) -> dict[str, object]:
+    """A robot's name, role, type, subtype and serial number (from its CONFIG packet and handshake)."""
+    robot = agent.robot
+    cfg = getattr(robot, "config", None)
+    prof = getattr(robot, "profile", None)
+    out: dict[str, object] = {"name": agent.name, "role": agent.role,
+                              "profile": getattr(prof, "subtype", "") or ""}
+    if cfg is not None:
+        out.update(robot_type=cfg.robot_type or "", subtype=cfg.subtype or "", serial_number=cfg.serial_number or "",
+                   firmware_name=cfg.name or "")
+    return out

@@ -1,0 +1,215 @@
+"""MCAP recordings of a run: every channel, one message per control cycle per robot, each decoding against its
+schema; the ROS 2 encodings; the run's metadata; the run log's rows; the raw link replayed by aria-replay as a
+capture of the same session is."""
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mcap")
+pytest.importorskip("mcap_ros2")
+jsonschema = pytest.importorskip("jsonschema")
+
+from mcap.reader import make_reader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+
+from aria_link.link import CaptureWriter  # noqa: E402
+from rhlf.formation.scenario import load_scenario  # noqa: E402
+from rhlf.recording import reader  # noqa: E402
+from rhlf.recording.meta import run_metadata  # noqa: E402
+from rhlf.recording.tap import RunRecording  # noqa: E402
+from rhlf.runtime.emulated import EmulatedTeam, TeamSettings  # noqa: E402
+from rhlf.runtime.recorder import closing_recording  # noqa: E402
+from rhlf.runtime.runlog import RunLog, read_run_csv  # noqa: E402
+
+DURATION_S = 6.0
+ROBOTS = ("R1", "R2", "R3")
+PER_CYCLE = ("control",)
+ESTIMATED = ("estimate", "pose")       # every cycle once the camera has initialised the estimator
+OTHER = ("sip", "fix", "state", "link", "clock")
+
+
+class _Tee:
+    """A link capture that goes to two captures at once (the recording's and a capture file)."""
+
+    def __init__(self, *captures) -> None:
+        self.captures = captures
+
+    def __getattr__(self, name):
+        def call(*a):
+            for c in self.captures:
+                getattr(c, name)(*a)
+        return call
+
+
+class _TeeRecording(RunRecording):
+    """Also writes R2's link to a capture file, to compare the replays of the same session."""
+
+    def __init__(self, *a, capture_path, **k) -> None:
+        super().__init__(*a, **k)
+        self.capture_file = CaptureWriter(capture_path)
+
+    def link(self, robot):
+        tap = super().link(robot)
+        return _Tee(tap, self.capture_file) if robot == "R2" else tap
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recording")
+    scenario = load_scenario("switch")
+    meta = run_metadata("test", "switch", "constant", "leader", scenario.dt, seeds={"emulator": 1, "camera": 1})
+    rec = _TeeRecording(out / "run.mcap", lambda: 0.0, ros2_channels=True, metadata={"run": meta},
+                        capture_path=out / "R2.cap")
+    with closing_recording(rec), RunLog(out / "run.csv") as runlog, \
+            EmulatedTeam(scenario, TeamSettings(gains="constant"), runlog, recording=rec) as team:
+        team.run(DURATION_S)
+        logging.getLogger("rhlf.test").warning("a warning during the run")
+        cycles = {n: a.cycles for n, a in team.agents.items()}
+        missed = {n: a.missed_sips for n, a in team.agents.items()}
+    rec.capture_file.close()
+    return out, cycles, missed, rec
+
+
+def _summary(path):
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    counts = {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()}
+    return s, counts
+
+
+def test_every_channel_one_message_per_cycle_per_robot(run):
+    out, cycles, missed, rec = run
+    _, counts = _summary(out / "run.mcap")
+    assert rec.dropped == 0 and rec.errors == 0
+    for n in ROBOTS:
+        assert cycles[n] > 10 * DURATION_S
+        for ch in PER_CYCLE:
+            assert counts[f"/{n}/{ch}"] == cycles[n], (n, ch)
+        assert counts[f"/{n}/sip"] == cycles[n] - missed[n]
+        assert counts[f"/{n}/estimate"] == counts[f"/{n}/pose"] == counts[f"/ros/{n}/odom"]
+        assert cycles[n] - 10 < counts[f"/{n}/estimate"] < cycles[n]     # the first cycles before the first fix
+        assert counts[f"/ros/{n}/cmd_vel"] == cycles[n]
+        estimated = {it.t for it in reader.messages(out / "run.mcap", [f"/{n}/estimate"])}
+        started = [it.t for it in reader.messages(out / "run.mcap", [f"/{n}/control"])
+                   if it.message["t_schedule"] is not None]
+        assert len(started) > 10 * DURATION_S and set(started) <= estimated
+        for ch in OTHER:
+            assert counts.get(f"/{n}/{ch}", 0) > 0, (n, ch)
+    for n in ("R2", "R3"):                       # followers track: a desired posture every cycle of the run
+        assert counts[f"/{n}/desired"] >= 10 * DURATION_S
+    assert counts["/tf"] == counts["/scene"] == sum(counts[f"/{n}/estimate"] for n in ROBOTS)
+    for kind in ("posture/R1", "status/R2", "fix/server", "heartbeat/server", "team/server", "formation/server",
+                 "preflight/R3", "command/server"):
+        assert counts.get(f"/bus/{kind}", 0) > 0, kind
+    assert counts["/log"] >= 1
+
+
+def test_every_message_decodes_against_its_schema(run):
+    out, *_ = run
+    with open(out / "run.mcap", "rb") as f:
+        rd = make_reader(f)
+        checked: dict = {}
+        for schema, channel, msg in rd.iter_messages():
+            if channel.message_encoding != "json":
+                continue
+            assert schema.encoding == "jsonschema"
+            if schema.name not in checked:
+                body = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(body)
+                checked[schema.name] = jsonschema.Draft202012Validator(body)
+            checked[schema.name].validate(json.loads(msg.data))
+    assert {"foxglove.PoseInFrame", "foxglove.FrameTransform", "foxglove.SceneUpdate", "foxglove.Log", "rhlf.Sip",
+            "rhlf.Control", "rhlf.Estimate", "rhlf.Fix", "rhlf.State", "rhlf.LinkBytes", "rhlf.ClockOffset",
+            "rhlf.BusMessage"} <= set(checked)
+
+
+def test_ros2_channels_decode_with_mcap_ros2(run):
+    out, *_ = run
+    est = {round(it.t, 6): it.message for it in reader.messages(out / "run.mcap", ["/R2/estimate"])}
+    ctl = {round(it.t, 6): it.message for it in reader.messages(out / "run.mcap", ["/R2/control"])}
+    factory = DecoderFactory()
+    odoms = twists = 0
+    with open(out / "run.mcap", "rb") as f:
+        for schema, channel, msg, ros in make_reader(f, decoder_factories=[factory]).iter_decoded_messages(
+                topics=["/ros/R2/odom", "/ros/R2/cmd_vel"]):
+            key = round(msg.log_time / 1e9, 6)
+            if channel.topic.endswith("odom"):
+                e = est[key]
+                assert ros.pose.pose.position.x == pytest.approx(e["x"])
+                half = np.arctan2(ros.pose.pose.orientation.z, ros.pose.pose.orientation.w)
+                assert np.cos(2 * half - e["theta"]) == pytest.approx(1.0)
+                assert ros.pose.covariance[0] == pytest.approx(e["covariance"][0])
+                assert ros.pose.covariance[35] == pytest.approx(e["covariance"][8])
+                assert ros.child_frame_id == "R2"
+                odoms += 1
+            else:
+                assert ros.linear.x == pytest.approx(ctl[key]["v_cmd"])
+                assert ros.angular.z == pytest.approx(ctl[key]["w_cmd"])
+                twists += 1
+    assert odoms > 50 and twists > 50
+
+
+def test_metadata_names_the_run_and_the_robots(run):
+    out, *_ = run
+    meta = reader.metadata(out / "run.mcap")
+    assert meta["run"]["scenario"] == "switch" and meta["run"]["gains"] == "constant"
+    assert "+" in meta["run"]["code_version"]
+    assert json.loads(meta["run"]["seeds"]) == {"emulator": 1, "camera": 1}
+    assert meta["robot/R2"]["serial_number"] == "EMU-R2" and meta["robot/R2"]["role"] == "follower"
+    assert meta["robot/R1"]["role"] == "leader" and meta["robot/R1"]["robot_type"]
+
+
+def test_tracks_are_the_run_logs_rows(run):
+    out, *_ = run
+    got = reader.tracks(out / "run.mcap")
+    want = read_run_csv(out / "run.csv")
+    assert set(got) == set(want) == set(ROBOTS)
+    for n in ROBOTS:
+        g, w = got[n], want[n]
+        assert g.role == w.role
+        assert len(g.t) == len(w.t)
+        for col in ("t", "x", "y", "theta", "v_cmd", "w_cmd", "e_x", "e_y", "k_x", "x_d", "x_true"):
+            np.testing.assert_allclose(g[col], w[col], rtol=1e-5, atol=1e-6, equal_nan=True, err_msg=f"{n} {col}")
+        assert list(g["state"]) == list(w["state"])
+
+
+def test_aria_replay_of_the_recording_gives_the_captures_summary(run, capsys):
+    from aria_tools.replay import main
+    out, *_ = run
+    assert main([str(out / "R2.cap")]) == 0
+    cap = capsys.readouterr().out.splitlines()
+    assert main([str(out / "run.mcap"), "--link", "R2"]) == 0
+    rec = capsys.readouterr().out.splitlines()
+    assert cap[0].endswith(" SIPs") and int(cap[0].split()[-2]) > 50
+    assert rec[0].split()[-2:] == cap[0].split()[-2:]
+    assert rec[1:] == cap[1:]
+    assert main([str(out / "run.mcap"), "--link", "R2", "--json"]) == 0
+    rec_json = capsys.readouterr().out
+    assert main([str(out / "R2.cap"), "--json"]) == 0
+    assert rec_json == capsys.readouterr().out
+
+
+def test_aria_replay_names_the_missing_link(run, capsys):
+    from aria_tools.replay import main
+    out, *_ = run
+    assert main([str(out / "run.mcap")]) == 1
+    assert "links of R1, R2, R3 recorded; name one" in capsys.readouterr().err
+    assert main([str(out / "run.mcap"), "--link", "R9"]) == 1
+    assert "no link of robot 'R9'" in capsys.readouterr().err
+
+
+def test_a_full_queue_drops_and_counts_never_blocks(tmp_path):
+    from rhlf.recording.writer import McapRecorder
+    rec = McapRecorder(tmp_path / "x.mcap", queue_messages=4)
+    msg = {"t": 0.0, "robot": "R", "state": "running", "text": ""}
+    with rec._lock:                          # the writer thread is stuck on its first message meanwhile
+        for i in range(20):
+            rec.write("/a", "rhlf.State", float(i), msg)
+    rec.close()
+    assert rec.dropped in (15, 16)
+    assert rec.messages == 20 - rec.dropped
+    assert reader.topics(tmp_path / "x.mcap") == {"/a": rec.messages}
