@@ -213,3 +213,72 @@ def test_a_full_queue_drops_and_counts_never_blocks(tmp_path):
     assert rec.dropped in (15, 16)
     assert rec.messages == 20 - rec.dropped
     assert reader.topics(tmp_path / "x.mcap") == {"/a": rec.messages}
+
+
+def test_export_mat_round_trips_through_loadmat(run, tmp_path):
+    from scipy.io import loadmat
+    from aria_tools.rhlf_cli import main
+    out, *_ = run
+    assert main(["export", str(out / "run.mcap"), "--mat", "--out", str(tmp_path / "run.mat")]) == 0
+    mat = loadmat(tmp_path / "run.mat", simplify_cells=True)
+    tracks = reader.tracks(out / "run.mcap")
+    for n in ROBOTS:
+        got = mat[n]
+        assert got["robot"] == n and set(got["role"]) == {tracks[n].role}
+        for col in ("t", "x", "y", "theta", "v_cmd", "w_cmd", "e_x", "e_y", "e_theta", "k_x", "k_theta", "x_d"):
+            np.testing.assert_array_equal(got[col], tracks[n][col], err_msg=f"{n} {col}")
+        assert list(got["state"]) == list(tracks[n]["state"])
+    assert mat["run"]["scenario"] == "switch" and mat["run"]["gains"] == "constant"
+
+
+def test_export_csv_is_a_run_log(run, tmp_path):
+    from aria_tools.rhlf_cli import main
+    out, *_ = run
+    assert main(["export", str(out / "run.mcap"), "--csv", "--out", str(tmp_path / "run.csv")]) == 0
+    got, want = read_run_csv(tmp_path / "run.csv"), read_run_csv(out / "run.csv")
+    for n in ROBOTS:
+        for col in ("t", "x", "e_y", "k_theta", "w_cmd"):
+            np.testing.assert_allclose(got[n][col], want[n][col], rtol=1e-5, atol=1e-6, equal_nan=True)
+
+
+def test_export_names_what_is_wrong(tmp_path, capsys):
+    from aria_tools.rhlf_cli import main
+    assert main(["export", str(tmp_path / "none.mcap"), "--csv"]) == 2
+    assert f"no recording {tmp_path / 'none.mcap'}" in capsys.readouterr().err
+    (tmp_path / "text.mcap").write_text("not mcap")
+    assert main(["export", str(tmp_path / "text.mcap"), "--mat"]) == 2
+    assert "is not an MCAP recording" in capsys.readouterr().err
+
+
+def test_plot_draws_the_demos_figures_from_a_recording(run, tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from aria_tools.rhlf_cli import main
+    from rhlf.runtime import plots
+    out, *_ = run
+    seen = []
+    real = plots.plot_run
+    monkeypatch.setattr("rhlf.recording.export.plot_run", lambda *a, **k: seen.append(a) or real(*a, **k))
+    assert main(["plot", str(out / "run.mcap"), "--out", str(tmp_path)]) == 0
+    names = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert names == ["run_errors.png", "run_gains.png", "run_relations.png", "run_trajectories.png"]
+    assert all(p.stat().st_size > 10_000 for p in tmp_path.glob("*.png"))
+    scenario, tracks = seen[0][0], seen[0][1]
+    assert scenario.name == "switch" and set(tracks) == set(ROBOTS)
+
+
+def test_simulate_record_writes_the_simulation_as_a_recording(tmp_path, capsys):
+    from aria_tools.rhlf_cli import main
+    from rhlf.sim.simulator import simulate
+    path = tmp_path / "sim.mcap"
+    assert main(["simulate", "switch", "--gains", "constant", "--duration", "8", "--record", str(path)]) == 0
+    capsys.readouterr()
+    sim = simulate(load_scenario("switch"), "constant", duration=8.0)
+    tracks = reader.tracks(path)
+    assert set(tracks) == set(sim.poses)
+    np.testing.assert_allclose(tracks["R2"]["x"], sim.poses["R2"][:, 0])
+    e = sim.logs["R3"].arrays()["e"]
+    np.testing.assert_allclose(tracks["R3"]["e_y"], e[:, 1])
+    counts = reader.topics(path)
+    assert counts["/R2/control"] == counts["/R2/pose"] == len(sim.t)
+    assert counts["/scene"] == len(sim.t) and counts["/tf"] == 3 * len(sim.t)
+    assert reader.metadata(path)["run"]["process"] == "simulate"

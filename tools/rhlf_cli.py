@@ -22,6 +22,10 @@ SUBCOMMANDS = (
     "rhlf_run",
     "rhlf_camera",
     "rhlf_calibrate",
+    "rhlf_plot",
+    "rhlf_export",
+    "rhlf_collect",
+    "rhlf_view",
 )
 
 

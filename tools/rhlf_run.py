@@ -7,7 +7,8 @@ import sys
 from signal import Signals
 
 from rhlf.runtime.config import ConfigError, load_lab_config
-from rhlf.runtime.lab import ROLES, log_folder, run_lab
+from rhlf.recording import recording_available
+from rhlf.runtime.lab import ROLES, log_folder, recording_name, run_lab
 from rhlf.runtime.outbox import logging_without_blocking
 from rhlf.runtime.plots import plotting_available
 from rhlf.runtime.signals import exit_status, signal_of
@@ -56,12 +57,14 @@ def _run(args: argparse.Namespace) -> int:
           f"bus {cfg.bus.backend}, camera {cfg.camera.source}; robots {robots}", file=sys.stderr)
     if args.check:
         return 0
-    if args.role != "server":  # the server alone writes nothing
+    record = recording_available()
+    if args.role != "server" or record:  # the server alone writes only its recording
         out = output_folder(log_folder(cfg, args.out),
                             "the log folder (--out)" if args.out else "the log folder (team.log_dir)")
         what = ("logs, summary.json" + (" and figures" if plotting_available() else "")
-                if args.role == "all" else f"{args.robot}'s log")
-        print(f"rhlf run: writing {what} to {out.resolve()}", file=sys.stderr)
+                if args.role == "all" else f"{args.robot}'s log" if args.role == "agent" else "")
+        mcap = f"the recording {recording_name(cfg, args.role, args.robot)}" if record else ""
+        print(f"rhlf run: writing {' and '.join(w for w in (what, mcap) if w)} to {out.resolve()}", file=sys.stderr)
     try:  # every robot opened so far has been stopped and closed on the way out
         result = run_lab(cfg, args.role, args.robot, args.out, args.duration, stream=sys.stderr)
     except RuntimeError as exc:  # an emulated team that could not connect or start

@@ -12,6 +12,7 @@ from rhlf.sim.simulator import simulate
 
 from .common import seconds
 from .exits import UsageError
+from .rhlf_recording import require_record_extra
 
 
 def register(subparsers) -> None:
@@ -35,6 +36,8 @@ def register(subparsers) -> None:
     p.add_argument("--teleop", action="store_true",
                    help="with --plans: the leader's plan is only its current command, as when it is teleoperated")
     p.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="also write the run as an MCAP recording (needs the record extra; docs/recording.md)")
     p.set_defaults(func=run)
 
 
@@ -63,8 +66,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     if args.teleop and not args.plans:
         raise UsageError("--teleop needs --plans (it says what the leader's plan holds)")
+    if args.record:
+        require_record_extra()
     result = simulate(scenario, args.gains, args.bearing, args.duration, plans=args.plans, teleop=args.teleop)
     doc = result.document()
     doc["plans"] = ("current command" if args.teleop else "program") if args.plans else "none"
+    if args.record:
+        from rhlf.recording.simulated import record_simulation
+        record_simulation(result, args.record, args.scenario)
     print(json.dumps(doc) if args.json else format_table(doc))
     return 0

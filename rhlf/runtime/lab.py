@@ -55,6 +55,7 @@ from .emulated import CameraSettings, EmulatedTeam, TeamSettings
 from .limits import LimitsTable, describe, lowered, raised_by, robot_limits
 from .messages import Codec
 from .plots import plot_run, plotting_available
+from .recorder import closing_recording, lab_metadata, open_recording
 from .report import run_document, summary_table
 from .runlog import RunLog, read_run_csv
 from .server import Fix, GroupServer
@@ -117,6 +118,14 @@ def log_folder(cfg: LabConfig, out_dir: str | Path | None = None) -> Path:
     return Path(out_dir or cfg.log_dir or DEFAULT_LOG_DIR)
 
 
+def recording_name(cfg: LabConfig, role: str, robot: str | None = None) -> str:
+    """The file name of a process's MCAP recording in the log folder: the CSV log's stem (role ``all``),
+    ``TEAM_server.mcap`` or ``TEAM_ROBOT.mcap`` (``rhlf collect`` looks for these)."""
+    if role == "all":
+        return f"{cfg.name}_{cfg.scenario.name}_{cfg.gains}.mcap"
+    return f"{cfg.name}_{robot if role == 'agent' else 'server'}.mcap"
+
+
 def run_lab(cfg: LabConfig, role: str = "all", robot: str | None = None, out_dir: str | Path | None = None,
             duration_s: float | None = None, stream: TextIO | None = None,
             stop: threading.Event | None = None) -> LabResult:
@@ -168,8 +177,10 @@ def _run_virtual(cfg: LabConfig, out: Path, duration: float, stream: TextIO | No
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / f"{cfg.name}_{cfg.scenario.name}_{cfg.gains}.csv"
     wall0 = time.perf_counter()
-    with RunLog(csv_path) as runlog, \
-            EmulatedTeam(cfg.scenario, _team_settings(cfg), runlog, bus_factory(cfg), cfg.server_id) as team:
+    recording = open_recording(csv_path.with_suffix(".mcap"), lab_metadata(cfg, "all"))
+    with closing_recording(recording), RunLog(csv_path) as runlog, \
+            EmulatedTeam(cfg.scenario, _team_settings(cfg), runlog, bus_factory(cfg), cfg.server_id,
+                         recording=recording) as team:
         outcome = team.run(duration, _progress(stream), stop)
         lost_sips = dict(team.lost_sips)
     wall = time.perf_counter() - wall0
@@ -336,11 +347,17 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
     csv_path: Path | None = None
     wall0 = time.perf_counter()
     names = list(cfg.robots) if role == "all" else ([only] if role == "agent" else [])
+    recording = open_recording(out / recording_name(cfg, role, only), lab_metadata(cfg, f"{role} {only or ''}".strip()),
+                               clock.now)
+    if recording is not None:
+        logging.getLogger().addHandler(recording.log_handler())
     try:
         if names and any(cfg.robots[n].emulated for n in names):
             emulator = _start_emulator(cfg, [n for n in names if cfg.robots[n].emulated], clock)
         if role in ("all", "server"):
             buses.append(make_bus(cfg.server_id))
+            if recording is not None:
+                buses[-1].subscribe(None, recording.on_bus)
             server = GroupServer(cfg.server_id, buses[-1], cfg.scenario.schedule, clock.now,
                                  lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt,
                                  heartbeat_period_s=cfg.heartbeat_period_s, config_hash=cfg.config_hash,
@@ -368,7 +385,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             for n in names:
                 rc = cfg.robots[n]
                 robot = Robot.connect(rc.port, baud=rc.baud, profile=rc.profile, clock=clock, name=n,
-                                      handle_signals=False)
+                                      handle_signals=False, capture=recording.link(n) if recording else None)
                 robots.append(robot)        # closed on the way out even if a later step fails
                 core = make_core(n, cfg.scenario.schedule, cfg.gains,
                                  None if cfg.leader_source == "teleop" else cfg.leader_program,
@@ -380,7 +397,10 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                     if emulator is not None and rc.emulated else None
                 cal = cfg.calibration[n] if cfg.calibration is not None else None
                 agents[n] = RobotAgent(n, robot, buses[-1], core, replace(settings, calibration=cal), runlog, truth_n,
-                                       initial_pose=cfg.scenario.robots[n] if cfg.camera.source == "none" else None)
+                                       initial_pose=cfg.scenario.robots[n] if cfg.camera.source == "none" else None,
+                                       observer=recording)
+                if recording is not None and role == "agent":
+                    recording.now = agents[n].team_now      # stamps on the team's clock, as the agent's own
         report = _progress(stream)
         _freeze_startup_objects()
         next_step = clock.now()
@@ -423,6 +443,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                 emulator.close()
             if runlog is not None:
                 runlog.close()
+            if recording is not None:
+                recording.close()
     wall = time.perf_counter() - wall0
     t0 = (server.t0 if server is not None else next((a.core.t0 for a in agents.values()), None)) or 0.0
     events = sorted([(t - t0, n, x) for t, n, x in (server.lost_events if server else [])]

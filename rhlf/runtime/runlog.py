@@ -64,6 +64,11 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def csv_fields(row: Mapping[str, object]) -> list[str]:
+    """A row's fields as the log writes them (column order; missing, NaN and infinite values empty)."""
+    return [_fmt(row.get(c)) for c in COLUMNS]
+
+
 class RunLog:
     """A CSV run log (thread-safe: every agent of a run may write its rows; see the module docstring)."""
 
@@ -96,7 +101,7 @@ class RunLog:
         self._rows.offer(dict(row))
 
     def _write_row(self, row: Mapping[str, object]) -> None:
-        line = [_fmt(row.get(c)) for c in COLUMNS]
+        line = csv_fields(row)
         with self._lock:
             if not self._f.closed:
                 self._w.writerow(line)

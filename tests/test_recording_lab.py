@@ -1,0 +1,260 @@
+"""Recordings in the lab layout, in real time: the robots on a TCP emulator in this process, the group server, each
+agent and the viewer separate processes on a loopback Zenoh bus. A WebSocket client subscribed to ``rhlf view``
+receives every channel while the run goes on; ``rhlf collect`` merges the processes' recordings into one
+time-ordered file."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("zenoh", reason="the lab layout needs the Zenoh bus (the 'team' extra)")
+pytest.importorskip("mcap")
+pytest.importorskip("foxglove")
+ws_client = pytest.importorskip("websockets.sync.client")
+
+from aria_link.clock import RealClock  # noqa: E402
+from aria_link.emulator import Emulator, RobotSpec  # noqa: E402
+from rhlf.recording import reader  # noqa: E402
+
+pytestmark = [pytest.mark.realtime, pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")]
+
+DURATION_S = 6.0
+SCENARIO = """
+name = "line"
+dt = 0.1
+duration = 60.0
+bearing = "leader"
+group_leader = "R1"
+[robots]
+R1 = { x = 1.0, y = 0.0, theta_deg = 0.0 }
+R2 = { x = 0.0, y = 0.0, theta_deg = 0.0 }
+[[leader]]
+t0 = 0.0
+t1 = 60.0
+v = 0.1
+w = 0.0
+[formations.column]
+R2 = { kind = "sbos", leader = "R1", l = 1.0, psi_deg = 180.0 }
+[[schedule]]
+t = 0.0
+formation = "column"
+[[phases]]
+name = "all"
+t0 = 0.0
+t1 = 60.0
+"""
+#: What the viewer must serve while the team runs (every channel the bus feeds).
+LIVE = {"/R1/pose", "/R2/pose", "/R1/estimate", "/R2/estimate", "/tf", "/scene", "/R1/state", "/R2/state",
+        "/R1/clock", "/R2/clock", "/bus/heartbeat/server", "/bus/posture/R1", "/bus/posture/R2", "/bus/team/server",
+        "/bus/command/server", "/bus/status/R2", "/bus/preflight/R1", "/bus/clock/R2", "/bus/formation/server"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Lab:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.emu = Emulator([RobotSpec("amigo-sh", name="R1", pose=(1.0, 0.0, 0.0)),
+                             RobotSpec("p3dx-sh", name="R2", pose=(0.0, 0.0, 0.0))], "tcp", clock=RealClock(),
+                            tcp_port=0)
+        self.zport = _free_port()
+        (tmp / "line.toml").write_text(SCENARIO)
+        self.out = tmp / "logs"
+        self.cfg = tmp / "lab.toml"
+        self.cfg.write_text(f"""[team]
+name = "rec"
+clock = "real"
+log_dir = "{self.out}"
+[scenario]
+file = "line.toml"
+gains = "constant"
+[camera]
+source = "none"
+[bus]
+backend = "zenoh"
+listen = ["tcp/127.0.0.1:{self.zport}"]
+connect = ["tcp/127.0.0.1:{self.zport}"]
+[robots.R1]
+port = "{self.emu.urls['R1']}"
+[robots.R2]
+port = "{self.emu.urls['R2']}"
+""")
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *args: str) -> subprocess.Popen:
+        log = open(self.tmp / f"p{len(self.procs)}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", "aria_tools.rhlf_cli", *args], stdin=subprocess.PIPE,
+                             stdout=log, stderr=subprocess.STDOUT, text=True)
+        p.log_path = log.name
+        self.procs.append(p)
+        return p
+
+    def text(self, p) -> str:
+        return Path(p.log_path).read_text()
+
+    def wait(self, cond, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                logs = "\n".join(f"--- {p.args[3:]}\n" + self.text(p)[-3000:] for p in self.procs)
+                raise AssertionError(f"{what} not within {timeout_s} s\n{logs}")
+            time.sleep(0.05)
+
+    def listening(self) -> bool:
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", self.zport)) == 0
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        self.emu.close()
+
+
+class FoxgloveClient:
+    """A Foxglove WebSocket client that subscribes to every channel advertised and counts messages per topic."""
+
+    def __init__(self, url: str) -> None:
+        self.ws = ws_client.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10,
+                                    max_size=None)
+        self.topics: dict[int, str] = {}
+        self.subs: dict[int, str] = {}
+        self.received: dict[str, int] = {}
+        self.decoded_ok = True
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._main, daemon=True)
+        self.thread.start()
+
+    def _main(self) -> None:
+        while not self.stop.is_set():
+            try:
+                data = self.ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001 - the server went away
+                return
+            if isinstance(data, str):
+                msg = json.loads(data)
+                if msg.get("op") == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        self.topics[ch["id"]] = ch["topic"]
+                        sid = len(self.subs) + 1
+                        self.subs[sid] = ch["topic"]
+                        subs.append({"id": sid, "channelId": ch["id"]})
+                    self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif data and data[0] == 1:
+                sid, _t = struct.unpack_from("<IQ", data, 1)
+                try:
+                    json.loads(data[13:])
+                except ValueError:
+                    self.decoded_ok = False
+                topic = self.subs.get(sid, "?")
+                self.received[topic] = self.received.get(topic, 0) + 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.ws.close()
+
+
+@pytest.fixture(scope="module")
+def lab_run(tmp_path_factory):
+    lab = Lab(tmp_path_factory.mktemp("reclab"))
+    client = None
+    try:
+        server = lab.start("run", str(lab.cfg), "--role", "server", "--duration", str(DURATION_S))
+        lab.wait(lambda: server.poll() is not None or lab.listening(), 60, "the server's bus listening")
+        viewer = lab.start("view", str(lab.cfg), "--port", "0")     # a client of the server's Zenoh router
+        agents = [lab.start("run", str(lab.cfg), "--role", "agent", "--robot", r, "--duration", str(DURATION_S))
+                  for r in ("R1", "R2")]
+        lab.wait(lambda: re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)) or viewer.poll() is not None,
+                 60, "the viewer serving")
+        assert viewer.poll() is None, lab.text(viewer)
+        port = int(re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)).group(1))
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        lab.wait(lambda: LIVE <= set(client.received) or any(a.poll() is not None for a in agents), 90,
+                 "every live channel received")
+        live = dict(client.received)
+        running = all(a.poll() is None for a in agents)
+        lab.wait(lambda: all(p.poll() is not None for p in [server, *agents]), 90, "the run's end")
+        codes = [p.returncode for p in [server, *agents]]
+        yield lab, live, running, codes, client.decoded_ok
+    finally:
+        if client is not None:
+            client.close()
+        lab.close()
+
+
+def test_a_websocket_client_of_rhlf_view_receives_every_channel_while_the_run_goes_on(lab_run):
+    lab, live, running, codes, decoded_ok = lab_run
+    assert running, "the channels arrived while the agents were still running"
+    missing = LIVE - set(live)
+    assert not missing, f"channels not received live: {sorted(missing)}"
+    assert decoded_ok
+    assert live["/R2/pose"] >= 5
+
+
+def test_every_process_wrote_its_recording(lab_run):
+    lab, _, _, codes, _ = lab_run
+    assert codes == [0, 0, 0], [lab.text(p)[-2000:] for p in lab.procs[1:]]
+    names = sorted(p.name for p in lab.out.glob("*.mcap"))
+    assert names == ["rec_R1.mcap", "rec_R2.mcap", "rec_server.mcap"]
+    r2 = reader.topics(lab.out / "rec_R2.mcap")
+    assert r2["/R2/control"] >= 10 * DURATION_S * 0.8 and r2["/R2/link"] > r2["/R2/control"]
+    assert reader.metadata(lab.out / "rec_R2.mcap")["run"]["process"] == "agent R2"
+    server = reader.topics(lab.out / "rec_server.mcap")
+    assert server["/bus/posture/R2"] >= 10 * DURATION_S * 0.8 and "/R2/control" not in server
+
+
+def _collect(lab, *args):
+    return subprocess.run([sys.executable, "-m", "aria_tools.rhlf_cli", "collect", str(lab.cfg), *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_rhlf_collect_merges_the_processes_recordings_into_one_time_ordered_file(lab_run):
+    lab, *_ = lab_run
+    merged = lab.tmp / "merged.mcap"
+    done = _collect(lab, "--from", str(lab.out / "rec_server.mcap"), "--from", str(lab.out / "rec_R1.mcap"),
+                    "--from", str(lab.out / "rec_R2.mcap"), "--out", str(merged))
+    assert done.returncode == 0, done.stderr
+    inputs = {n: reader.topics(lab.out / f"rec_{n}.mcap") for n in ("server", "R1", "R2")}
+    got = reader.topics(merged)
+    for topic in set().union(*inputs.values()):     # /tf, /scene, /log: one channel of every process's messages
+        assert got[topic] == sum(c.get(topic, 0) for c in inputs.values()), topic
+    assert {"/R1/control", "/R2/control", "/R2/link", "/bus/posture/R2"} <= set(got)
+    times = [it.t for it in reader.messages(merged, time_order=False)]       # as the file holds them
+    assert times == sorted(times) and len(times) == sum(got.values())
+    meta = reader.metadata(merged)
+    assert "collected" in meta and meta["run"]["scenario"].endswith("line.toml")
+    assert set(reader.tracks(merged)) == {"R1", "R2"}
+    default = _collect(lab)                     # where the configuration's processes write: the log folder
+    assert default.returncode == 0, default.stderr
+    assert reader.topics(lab.out / "rec_collected.mcap") == got
+
+
+def test_rhlf_collect_names_a_missing_recording(lab_run, tmp_path):
+    lab, *_ = lab_run
+    done = _collect(lab, "--from", str(tmp_path / "nothing.mcap"))
+    assert done.returncode == 1 and f"no recording {tmp_path / 'nothing.mcap'}" in done.stderr
