@@ -282,3 +282,37 @@ def test_simulate_record_writes_the_simulation_as_a_recording(tmp_path, capsys):
     assert counts["/R2/control"] == counts["/R2/pose"] == len(sim.t)
     assert counts["/scene"] == len(sim.t) and counts["/tf"] == 3 * len(sim.t)
     assert reader.metadata(path)["run"]["process"] == "simulate"
+
+
+def test_the_shipped_layout_draws_recorded_channels(run):
+    from pathlib import Path
+    out, *_ = run
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "layouts" /
+                         "rhlf-floor-and-errors.json").read_text())
+    panels = layout["configById"]
+    used = {p["value"].split(".")[0] for cfg in panels.values() for p in cfg.get("paths", [])}
+    used |= set(panels["3D!floor"]["topics"]) | {panels["Log!log"]["topicToRender"],
+                                                 panels["RawMessages!state"]["topicPath"]}
+    fields = {p["value"].split(".", 1)[1] for cfg in panels.values() for p in cfg.get("paths", [])}
+    recorded = reader.topics(out / "run.mcap")
+    assert used <= set(recorded), used - set(recorded)
+    control = next(it.message for it in reader.messages(out / "run.mcap", ["/R2/control"])
+                   if it.message["t_schedule"] is not None)
+    assert fields <= set(control)
+
+
+def test_without_the_record_extra_a_demo_runs_and_says_so_once(tmp_path, monkeypatch, caplog):
+    from rhlf.runtime import recorder
+    from rhlf.runtime.demo import format_report, paper_experiments, run_experiment
+    monkeypatch.setattr(recorder, "recording_available", lambda: False)
+    monkeypatch.setattr(recorder, "_hinted", False)
+    with caplog.at_level(logging.WARNING, logger="rhlf.runtime.recorder"):
+        r = run_experiment(paper_experiments()[0], tmp_path, duration_s=1.0, plots=False)
+        assert recorder.open_recording(tmp_path / "x.mcap", {}) is None
+    assert r.recording is None and not list(tmp_path.glob("*.mcap")) and r.log_path.is_file()
+    hints = [m for m in caplog.messages if "record extra" in m]
+    assert len(hints) == 1 and "pip install" in hints[0]
+    monkeypatch.undo()
+    r = run_experiment(paper_experiments()[0], tmp_path, duration_s=1.0, plots=False)
+    assert r.recording == tmp_path / "A_switch_constant.mcap" and r.recording.is_file()
+    assert "recordings: A_switch_constant.mcap" in format_report([r], tmp_path, 1.0)

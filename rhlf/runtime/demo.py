@@ -77,6 +77,8 @@ class ExperimentResult:
     log_path: Path
     figures: list[Path] = field(default_factory=list)
     wall_s: float = 0.0
+    recording: Path | None = None
+    """Its MCAP recording (None without the ``record`` extra)."""
 
 
 class Progress:
@@ -150,7 +152,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
     figures: list[Path] = []
     if plots and plotting_available():
         figures = plot_run(scenario, tracks, out, exp.stem, exp.title, s.bearing or scenario.bearing)
-    return ExperimentResult(exp, doc, csv_path, figures, wall)
+    return ExperimentResult(exp, doc, csv_path, figures, wall, recording.path if recording is not None else None)
 
 
 def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | None = None,
@@ -193,6 +195,9 @@ def format_report(results: list[ExperimentResult], out_dir: str | Path, total_wa
     lines.append(f"wall time: {total_wall_s:.1f} s (" + ", ".join(f"{r.experiment.key} {r.wall_s:.1f} s"
                                                                   for r in results) + ")")
     lines.append(f"logs and summary.json in {out_dir}")
+    if any(r.recording for r in results):
+        lines.append(f"recordings: {', '.join(r.recording.name for r in results if r.recording)} "
+                     "(docs/recording.md: open them in Lichtblick or Foxglove)")
     if any(r.figures for r in results):
         lines.append(f"figures: {', '.join(sorted({p.name.split('_', 1)[0] + '_*' for r in results for p in r.figures}))}"
                      f" ({sum(len(r.figures) for r in results)} PNG files)")

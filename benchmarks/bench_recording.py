@@ -1,0 +1,258 @@
+"""Recording benchmarks: what a recording costs a control cycle, and how many bytes a run records.
+
+A three-robot team (scenario ``switch``, the demo's robots, emulated links and camera, lock-step in virtual
+time) runs the whole scenario with its MCAP recording. Measured, over every call:
+
+* the recording's work in the control thread: the agent's observer call (``RunRecording.cycle``) after each
+  cycle and the link capture of that cycle's bytes (``LinkTap.rx``/``tx``), per robot cycle, wall time and
+  thread CPU time; against the whole control cycle (``RobotAgent._cycle``, the observer included) and against
+  the control period (0.1 s);
+* the writer thread's work (JSON and CDR encoding, MCAP chunks, zstd), per robot cycle (off the control path);
+* the file's bytes per robot and second, extrapolated to a 10-minute three-robot run; with and without the
+  ROS 2 channels.
+
+With ``--viewer S``: the agents' SIP-to-command latency in the lab layout (robots on the TCP emulator, the group
+server and each agent an ``rhlf run`` process on a loopback Zenoh bus, every process recording), for S seconds
+of schedule time without and then with ``rhlf view`` attached and a WebSocket client subscribed to every
+channel: p50 / p99 over every follower cycle of each run, from the agents' run logs.
+
+    python benchmarks/bench_recording.py [--duration S] [--ros2] [--viewer S]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rhlf.formation.scenario import load_scenario
+from rhlf.recording.meta import run_metadata
+from rhlf.recording.tap import LinkTap, RunRecording
+from rhlf.runtime.agent import RobotAgent
+from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
+
+
+class _Timed:
+    """Accumulates wall and thread CPU time (s) of the calls it wraps."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def wrap(self, fn):
+        def timed(*a, **k):
+            w0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.cpu.append(time.thread_time() - c0)
+                self.wall.append(time.perf_counter() - w0)
+        return timed
+
+
+HOOK, LINK, CYCLE, WRITER = _Timed(), _Timed(), _Timed(), _Timed()
+
+
+class _TimedLink(LinkTap):
+    rx = LINK.wrap(LinkTap.rx)
+    tx = LINK.wrap(LinkTap.tx)
+
+
+class _TimedRecording(RunRecording):
+    cycle = HOOK.wrap(RunRecording.cycle)
+
+    def link(self, robot):
+        tap = self.links.get(robot)
+        if tap is None:
+            tap = self.links[robot] = _TimedLink(self.recorder, robot)
+        return tap
+
+
+def _pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(xs, q)) if xs else float("nan")
+
+
+def run(duration: float | None, ros2: bool, folder: Path) -> dict:
+    scenario = load_scenario("switch")
+    d = scenario.duration if duration is None else duration
+    path = folder / f"switch{'_ros2' if ros2 else ''}.mcap"
+    rec = _TimedRecording(path, lambda: 0.0, ros2, {"run": run_metadata("bench", "switch", "paper", "leader",
+                                                                        scenario.dt)})
+    rec.recorder._queue.handle = WRITER.wrap(rec.recorder._queue.handle)
+    original = RobotAgent._cycle
+    RobotAgent._cycle = CYCLE.wrap(original)
+    try:
+        with EmulatedTeam(scenario, TeamSettings(gains="paper"), recording=rec) as team:
+            wall0 = time.perf_counter()
+            team.run(d)
+            wall = time.perf_counter() - wall0
+            cycles = sum(a.cycles for a in team.agents.values())
+            robots = len(team.agents)
+    finally:
+        RobotAgent._cycle = original
+    rec.close()
+    size = path.stat().st_size
+    return {"cycles": cycles, "robots": robots, "schedule_s": d, "wall_s": wall, "bytes": size,
+            "dropped": rec.dropped, "messages": rec.recorder.messages}
+
+
+LAB_SCENARIO = """
+name = "line"
+dt = 0.1
+duration = 600.0
+bearing = "leader"
+group_leader = "R1"
+[robots]
+R1 = { x = 2.0, y = 0.0, theta_deg = 0.0 }
+R2 = { x = 1.0, y = 0.0, theta_deg = 0.0 }
+R3 = { x = 0.0, y = 0.0, theta_deg = 0.0 }
+[[leader]]
+t0 = 0.0
+t1 = 600.0
+v = 0.1
+w = 0.02
+[formations.column]
+R2 = { kind = "sbos", leader = "R1", l = 1.0, psi_deg = 180.0 }
+R3 = { kind = "sbos", leader = "R2", l = 1.0, psi_deg = 180.0 }
+[[schedule]]
+t = 0.0
+formation = "column"
+[[phases]]
+name = "all"
+t0 = 0.0
+t1 = 600.0
+"""
+
+
+def lab_latency(seconds: float, viewer: bool, folder: Path) -> dict:
+    """The followers' latencies (s) of one lab-layout run, with or without a viewer and a client."""
+    import json
+    import re
+    import socket
+    import subprocess
+    import threading
+
+    from aria_link.clock import RealClock
+    from aria_link.emulator import Emulator, RobotSpec
+    from rhlf.runtime.runlog import read_run_csv
+
+    emu = Emulator([RobotSpec("amigo-sh", name="R1", pose=(2.0, 0.0, 0.0)),
+                    RobotSpec("p3dx-sh", name="R2", pose=(1.0, 0.0, 0.0)),
+                    RobotSpec("p3dx-sh", name="R3", pose=(0.0, 0.0, 0.0))], "tcp", clock=RealClock(), tcp_port=0)
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        zport = sk.getsockname()[1]
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "line.toml").write_text(LAB_SCENARIO)
+    cfg = folder / "lab.toml"
+    robots = "".join(f'[robots.{n}]\nport = "{u}"\n' for n, u in emu.urls.items())
+    cfg.write_text(f'[team]\nname = "bench"\nclock = "real"\nlog_dir = "{folder / "logs"}"\n'
+                   f'[scenario]\nfile = "line.toml"\ngains = "fast"\n[camera]\nsource = "none"\n'
+                   f'[bus]\nbackend = "zenoh"\nlisten = ["tcp/127.0.0.1:{zport}"]\n'
+                   f'connect = ["tcp/127.0.0.1:{zport}"]\n{robots}')
+    procs = []
+
+    def start(*args):
+        log = open(folder / f"p{len(procs)}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", "aria_tools.rhlf_cli", *args], stdin=subprocess.PIPE,
+                             stdout=log, stderr=subprocess.STDOUT, text=True)
+        p.log_path = log.name
+        procs.append(p)
+        return p
+
+    def listening():
+        with socket.socket() as sk:
+            return sk.connect_ex(("127.0.0.1", zport)) == 0
+
+    received = {"n": 0}
+    stop = threading.Event()
+    try:
+        server = start("run", str(cfg), "--role", "server", "--duration", str(seconds))
+        while not listening() and server.poll() is None:
+            time.sleep(0.05)
+        if viewer:
+            v = start("view", str(cfg), "--port", "0")
+            while not re.search(r"ws://127\.0\.0\.1:(\d+)", Path(v.log_path).read_text()):
+                time.sleep(0.05)
+            port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", Path(v.log_path).read_text()).group(1))
+
+            def client():
+                from websockets.sync.client import connect
+                with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+                    while not stop.is_set():
+                        try:
+                            data = ws.recv(timeout=0.5)
+                        except TimeoutError:
+                            continue
+                        if isinstance(data, str) and json.loads(data).get("op") == "advertise":
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": c["id"], "channelId": c["id"]} for c in json.loads(data)["channels"]]}))
+                        elif isinstance(data, bytes):
+                            received["n"] += 1
+            threading.Thread(target=client, daemon=True).start()
+        agents = [start("run", str(cfg), "--role", "agent", "--robot", n, "--duration", str(seconds))
+                  for n in ("R1", "R2", "R3")]
+        for p in [server, *agents]:
+            p.wait(seconds + 120)
+    finally:
+        stop.set()
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(20)
+        emu.close()
+    lat = []
+    for n in ("R2", "R3"):
+        tr = read_run_csv(folder / "logs" / f"bench_{n}.csv")[n]
+        ok = tr["state"] == "running"
+        lat += [float(x) for x in tr["latency_s"][ok] if np.isfinite(x)]
+    return {"latencies": lat, "client_messages": received["n"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--duration", type=float, default=None, help="schedule time (s; default the scenario's 130 s)")
+    p.add_argument("--ros2", action="store_true", help="with the ROS 2 channels too")
+    p.add_argument("--viewer", type=float, default=None, metavar="S",
+                   help="also the lab layout's latency without and with rhlf view (S s of schedule time each)")
+    args = p.parse_args(argv)
+    if args.viewer:
+        with tempfile.TemporaryDirectory() as tmp:
+            for viewer in (False, True):
+                r = lab_latency(args.viewer, viewer, Path(tmp) / ("with" if viewer else "without"))
+                lat = r["latencies"]
+                print(f"lab layout, {'with' if viewer else 'without'} rhlf view: {len(lat)} follower cycles, latency "
+                      f"p50 {1e3 * _pct(lat, 50):.2f} ms, p99 {1e3 * _pct(lat, 99):.2f} ms"
+                      + (f"; the client received {r['client_messages']} messages" if viewer else ""))
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run(args.duration, args.ros2, Path(tmp))
+    n = r["cycles"]
+    hook_per_cycle = (sum(HOOK.wall) + sum(LINK.wall)) / n
+    hook_cpu_per_cycle = (sum(HOOK.cpu) + sum(LINK.cpu)) / n
+    cyc_med = statistics.median(CYCLE.wall)
+    print(f"run: {r['robots']} robots, {r['schedule_s']:.0f} s of schedule time, {n} robot cycles, "
+          f"{r['messages']} messages, {r['dropped']} dropped, wall {r['wall_s']:.1f} s")
+    print(f"observer call per cycle: wall median {1e6 * _pct(HOOK.wall, 50):.0f} us, p99 "
+          f"{1e6 * _pct(HOOK.wall, 99):.0f} us (CPU median {1e6 * _pct(HOOK.cpu, 50):.0f} us, p99 "
+          f"{1e6 * _pct(HOOK.cpu, 99):.0f} us)")
+    print(f"link capture calls: {len(LINK.wall)}, wall median {1e6 * _pct(LINK.wall, 50):.1f} us, p99 "
+          f"{1e6 * _pct(LINK.wall, 99):.1f} us")
+    print(f"recording in the control thread per robot cycle (observer + link): wall mean {1e6 * hook_per_cycle:.0f} us"
+          f" (CPU {1e6 * hook_cpu_per_cycle:.0f} us) = {100 * hook_per_cycle / 0.1:.2f} % of the 0.1 s period")
+    print(f"whole control cycle (observer included): wall median {1e6 * cyc_med:.0f} us, p99 "
+          f"{1e6 * _pct(CYCLE.wall, 99):.0f} us (CPU median {1e6 * _pct(CYCLE.cpu, 50):.0f} us); recording share "
+          f"of it: median observer / median cycle {100 * _pct(HOOK.wall, 50) / cyc_med:.1f} % wall, "
+          f"{100 * _pct(HOOK.cpu, 50) / _pct(CYCLE.cpu, 50):.1f} % CPU")
+    print(f"writer thread (off the control path) per robot cycle: CPU {1e6 * sum(WRITER.cpu) / n:.0f} us")
+    per_robot_s = r["bytes"] / r["robots"] / r["schedule_s"]
+    print(f"file: {r['bytes'] / 1e6:.2f} MB = {per_robot_s / 1e3:.2f} kB per robot and second; a 10-minute "
+          f"three-robot run: {3 * 600 * per_robot_s / 1e6:.1f} MB{' (with ROS 2 channels)' if args.ros2 else ''}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
