@@ -20,6 +20,7 @@ SUBCOMMANDS = (
     "rhlf_simulate",
     "rhlf_demo",
     "rhlf_run",
+    "rhlf_reset",
     "rhlf_camera",
     "rhlf_calibrate",
     "rhlf_plot",
