@@ -188,6 +188,8 @@ def lab_latency(seconds: float, viewer: bool, folder: Path) -> dict:
                             data = ws.recv(timeout=0.5)
                         except TimeoutError:
                             continue
+                        except Exception:  # noqa: BLE001 - the viewer stopped at the run's end
+                            return
                         if isinstance(data, str) and json.loads(data).get("op") == "advertise":
                             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                                 {"id": c["id"], "channelId": c["id"]} for c in json.loads(data)["channels"]]}))
@@ -244,9 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"recording in the control thread per robot cycle (observer + link): wall mean {1e6 * hook_per_cycle:.0f} us"
           f" (CPU {1e6 * hook_cpu_per_cycle:.0f} us) = {100 * hook_per_cycle / 0.1:.2f} % of the 0.1 s period")
     print(f"whole control cycle (observer included): wall median {1e6 * cyc_med:.0f} us, p99 "
-          f"{1e6 * _pct(CYCLE.wall, 99):.0f} us (CPU median {1e6 * _pct(CYCLE.cpu, 50):.0f} us); recording share "
-          f"of it: median observer / median cycle {100 * _pct(HOOK.wall, 50) / cyc_med:.1f} % wall, "
-          f"{100 * _pct(HOOK.cpu, 50) / _pct(CYCLE.cpu, 50):.1f} % CPU")
+          f"{1e6 * _pct(CYCLE.wall, 99):.0f} us (CPU median {1e6 * _pct(CYCLE.cpu, 50):.0f} us); the recording's "
+          f"share of it (its mean per cycle / the cycle's median): {100 * hook_per_cycle / cyc_med:.1f} % wall, "
+          f"{100 * hook_cpu_per_cycle / _pct(CYCLE.cpu, 50):.1f} % CPU")
     print(f"writer thread (off the control path) per robot cycle: CPU {1e6 * sum(WRITER.cpu) / n:.0f} us")
     per_robot_s = r["bytes"] / r["robots"] / r["schedule_s"]
     print(f"file: {r['bytes'] / 1e6:.2f} MB = {per_robot_s / 1e3:.2f} kB per robot and second; a 10-minute "

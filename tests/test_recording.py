@@ -84,7 +84,7 @@ def _summary(path):
 def test_every_channel_one_message_per_cycle_per_robot(run):
     out, cycles, missed, rec = run
     _, counts = _summary(out / "run.mcap")
-    assert rec.dropped == 0 and rec.errors == 0
+    assert rec.dropped == 0 and rec.errors == 0 and rec.recorder.errors == 0
     for n in ROBOTS:
         assert cycles[n] > 10 * DURATION_S
         for ch in PER_CYCLE:

@@ -3,8 +3,9 @@
 :class:`RunRecording` is the process's :class:`~rhlf.runtime.observer.RunObserver` (every agent of the process
 reports to it), a capture of each robot's link (:meth:`RunRecording.link`, handed to ``Robot.connect(capture=)``:
 the raw bytes both ways, as ``aria-capture`` records them), a subscriber of the team bus
-(:meth:`RunRecording.on_bus`) and a handler of the diagnostic log (:meth:`RunRecording.log_handler`). Every
-call only builds a small dict and queues it (:class:`~rhlf.recording.writer.McapRecorder`); nothing here waits.
+(:meth:`RunRecording.on_bus`) and a handler of the diagnostic log (:meth:`RunRecording.log_handler`). A
+control cycle only hands its values (immutable snapshots) to the writer thread, which builds the messages
+(:meth:`~rhlf.recording.writer.McapRecorder.defer`); nothing here waits.
 
 Channels (``NAME`` a robot; JSON unless said; one message per control cycle per robot where marked *):
 
@@ -63,8 +64,11 @@ class LinkTap:
 
     def _put(self, t: float, kind: str, data: bytes = b"", info: str = "") -> None:
         self.records += 1
-        self._rec.write(self.topic, "rhlf.LinkBytes", t + self.offset_s,
-                        {"t_link": t, "kind": kind, "data": base64.b64encode(data).decode("ascii"), "info": info})
+        self._rec.defer(self._message, t, t + self.offset_s, kind, data, info)
+
+    def _message(self, t: float, t_team: float, kind: str, data: bytes, info: str):
+        yield "json", self.topic, "rhlf.LinkBytes", t_team, {
+            "t_link": t, "kind": kind, "data": base64.b64encode(data).decode("ascii"), "info": info}
 
     def rx(self, t: float, data: bytes) -> None:
         if data:
@@ -153,68 +157,71 @@ class RunRecording(RunObserver):
                 log.exception("recording %s: a cycle of %s not recorded", self.path.name, agent.name)
 
     def _cycle(self, agent, t: float, sip, est, d, row: dict | None) -> None:
-        name, rec = agent.name, self.recorder
+        name = agent.name
         if name not in self._described:
             self._described.add(name)
-            rec.metadata(f"robot/{name}", robot_metadata(agent))
+            self.recorder.metadata(f"robot/{name}", robot_metadata(agent))
         tap = self.links.get(name)
         if tap is not None:
-            tap.offset_s = agent.clock_offset.offset_s
-        self._sip(name, t, sip)
-        control = {"t": t, "t_schedule": None if row is None else row["t"], "role": agent.role, "state": d.state,
-                   "reason": d.reason, "v": sip.v, "w": sip.w, "v_cmd": d.v, "w_cmd": d.w}
-        if row is not None:
-            control.update({k: finite_or_none(row.get(k)) for k in _ROW_NUMBERS})
-        rec.write(f"/{name}/control", "rhlf.Control", t, control)
-        entities = []
-        i = self._robot_index(name)
-        if est is not None:
-            rec.write(f"/{name}/estimate", "rhlf.Estimate", t,
-                      {"t": t, "x": est.x_m, "y": est.y_m, "theta": est.theta_rad, "v": sip.v, "w": sip.w,
-                       "covariance": [float(c) for c in est.cov.ravel()]})
-            rec.write(f"/{name}/pose", "foxglove.PoseInFrame", t, pose_in_frame(t, est.x_m, est.y_m, est.theta_rad))
-            rec.write("/tf", "foxglove.FrameTransform", t, frame_transform(t, name, est.x_m, est.y_m, est.theta_rad))
-            entities.append(robot_entity(t, name, i, est.x_m, est.y_m, est.theta_rad))
-            if self.ros2:
-                rec.write_ros2(f"/ros/{name}/odom", "nav_msgs/Odometry", t,
-                               ros2.odometry(t, name, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w,
-                                             [float(c) for c in est.cov.ravel()]))
-        if row is not None and row.get("x_d") is not None and math.isfinite(row["x_d"]):
-            rec.write(f"/{name}/desired", "foxglove.PoseInFrame", t,
-                      pose_in_frame(t, row["x_d"], row["y_d"], row["theta_d"]))
-            entities.append(robot_entity(t, name, i, row["x_d"], row["y_d"], row["theta_d"], "desired"))
-        if entities:
-            rec.write("/scene", "foxglove.SceneUpdate", t, scene_update(entities))
-        if self.ros2:
-            rec.write_ros2(f"/ros/{name}/cmd_vel", "geometry_msgs/Twist", t, ros2.twist(d.v, d.w))
+            tap.offset_s = t - sip.t          # team time is the link clock plus the measured offset
+        self.recorder.defer(self._messages, name, self._robot_index(name), agent.role, t, sip, est, d.v, d.w,
+                            d.state, d.reason, row)
         self._clock(agent, t)
 
-    def _sip(self, name: str, t: float, sip) -> None:
-        if sip.pose is None:        # a lost SIP: the cycle ran on the prediction
-            return
-        x, y, th = sip.pose
-        self.recorder.write(f"/{name}/sip", "rhlf.Sip", t, {
-            "t": t, "t_robot": sip.t, "x": x, "y": y, "theta": th, "v": sip.v, "w": sip.w,
-            "left_wheel": sip.left_wheel, "right_wheel": sip.right_wheel, "battery": sip.battery,
-            "stalled": bool(sip.stalled), "motors_enabled": bool(sip.motors_enabled), "estop": bool(sip.estop),
-            "sonar": [finite_or_none(r) for r in sip.sonar]})
+    def _messages(self, name: str, i: int, role: str, t: float, sip, est, v_cmd: float, w_cmd: float, state: str,
+                  reason: str, row: dict | None):
+        """One cycle's messages (in the writer thread: the SIP, state and estimate are immutable snapshots)."""
+        if sip.pose is not None:        # None: a lost SIP, the cycle ran on the prediction
+            x, y, th = sip.pose
+            yield "json", f"/{name}/sip", "rhlf.Sip", t, {
+                "t": t, "t_robot": sip.t, "x": x, "y": y, "theta": th, "v": sip.v, "w": sip.w,
+                "left_wheel": sip.left_wheel, "right_wheel": sip.right_wheel, "battery": sip.battery,
+                "stalled": bool(sip.stalled), "motors_enabled": bool(sip.motors_enabled), "estop": bool(sip.estop),
+                "sonar": [finite_or_none(r) for r in sip.sonar]}
+            if self.ros2:
+                for n in sip.sonar_updated:
+                    r = sip.sonar[n] if n < len(sip.sonar) else None
+                    if r is not None:
+                        yield "ros2", f"/ros/{name}/sonar", "sensor_msgs/Range", t, ros2.sonar_range(t, name, n, r)
+        control = {"t": t, "t_schedule": None if row is None else row["t"], "role": role, "state": state,
+                   "reason": reason, "v": sip.v, "w": sip.w, "v_cmd": v_cmd, "w_cmd": w_cmd}
+        if row is not None:
+            control.update({k: finite_or_none(row.get(k)) for k in _ROW_NUMBERS})
+        yield "json", f"/{name}/control", "rhlf.Control", t, control
+        entities = []
+        if est is not None:
+            cov = [float(c) for c in est.cov.ravel()]
+            yield "json", f"/{name}/estimate", "rhlf.Estimate", t, {
+                "t": t, "x": est.x_m, "y": est.y_m, "theta": est.theta_rad, "v": sip.v, "w": sip.w, "covariance": cov}
+            yield "json", f"/{name}/pose", "foxglove.PoseInFrame", t, pose_in_frame(t, est.x_m, est.y_m, est.theta_rad)
+            yield "json", "/tf", "foxglove.FrameTransform", t, frame_transform(t, name, est.x_m, est.y_m,
+                                                                               est.theta_rad)
+            entities.append(robot_entity(t, name, i, est.x_m, est.y_m, est.theta_rad))
+            if self.ros2:
+                yield "ros2", f"/ros/{name}/odom", "nav_msgs/Odometry", t, ros2.odometry(
+                    t, name, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w, cov)
+        if row is not None and row.get("x_d") is not None and math.isfinite(row["x_d"]):
+            yield "json", f"/{name}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, row["x_d"], row["y_d"],
+                                                                                       row["theta_d"])
+            entities.append(robot_entity(t, name, i, row["x_d"], row["y_d"], row["theta_d"], "desired"))
+        if entities:
+            yield "json", "/scene", "foxglove.SceneUpdate", t, scene_update(entities)
         if self.ros2:
-            for n in sip.sonar_updated:
-                r = sip.sonar[n] if n < len(sip.sonar) else None
-                if r is not None:
-                    self.recorder.write_ros2(f"/ros/{name}/sonar", "sensor_msgs/Range", t,
-                                             ros2.sonar_range(t, name, n, r))
+            yield "ros2", f"/ros/{name}/cmd_vel", "geometry_msgs/Twist", t, ros2.twist(v_cmd, w_cmd)
 
     def _clock(self, agent, t: float) -> None:
         co = agent.clock_offset
         n = co.samples
-        if n == self._clock_samples.get(agent.name, 0):
-            return
-        self._clock_samples[agent.name] = n
+        if n != self._clock_samples.get(agent.name, 0):      # a new exchange: its best offset, in the writer
+            self._clock_samples[agent.name] = n
+            self.recorder.defer(self._clock_message, agent.name, t, co, n)
+
+    @staticmethod
+    def _clock_message(name: str, t: float, co, n: int):
         best = co.best()
         if best is not None:
-            self.recorder.write(f"/{agent.name}/clock", "rhlf.ClockOffset", t,
-                                {"t": t, "offset_s": best.offset_s, "delay_s": best.delay_s, "samples": n})
+            yield "json", f"/{name}/clock", "rhlf.ClockOffset", t, {"t": t, "offset_s": best.offset_s,
+                                                                     "delay_s": best.delay_s, "samples": n}
 
     def fix(self, agent, t_team: float, body: dict, sender: str, outcome) -> None:
         self.recorder.write(f"/{agent.name}/fix", "rhlf.Fix", t_team, {

@@ -1,6 +1,7 @@
 """One MCAP file, written by its own thread: a control cycle only queues a message, never waits for the disk.
 
-:class:`McapRecorder` takes ``(topic, schema, team time, message)`` from any thread through a bounded
+:class:`McapRecorder` takes ``(topic, schema, team time, message)`` (or a function building a cycle's messages, :meth:`McapRecorder.defer`)
+from any thread through a bounded
 :class:`~rhlf.runtime.outbox.Outbox` (a full queue drops the oldest message and counts it in
 :attr:`McapRecorder.dropped`, as the run log drops rows); its writer thread encodes (JSON, or ROS 2 CDR for the
 ``ros2`` channels), registers each schema and channel the first time it is used, and writes zstd-compressed
@@ -17,7 +18,7 @@ import json
 import logging
 import threading
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Iterable, Mapping
 
 from rhlf.runtime.outbox import Outbox
 
@@ -64,6 +65,11 @@ class McapRecorder:
         """Messages dropped because the queue was full (the disk did not keep up)."""
         return self._queue.dropped
 
+    @property
+    def errors(self) -> int:
+        """Queue items the writer thread failed on (logged)."""
+        return self._queue.errors
+
     def write(self, topic: str, schema: str, t_s: float, message: Mapping) -> None:
         """Queue a JSON message of schema ``schema`` (a name in :data:`~rhlf.recording.schemas.SCHEMAS`) on
         ``topic`` at team time ``t_s`` (s); never waits."""
@@ -73,6 +79,12 @@ class McapRecorder:
         """Queue a ROS 2 message (``type_name`` one of :data:`~rhlf.recording.ros2.DEFINITIONS`, ``message`` its
         fields as nested dicts) on ``topic``, CDR-encoded by the writer thread."""
         self._queue.offer(("ros2", topic, type_name, t_s, message))
+
+    def defer(self, build: Callable[..., Iterable[tuple]], *args) -> None:
+        """Queue ``build(*args)``, called by the writer thread, which yields ``("json", topic, schema, t_s,
+        message)`` or ``("ros2", topic, type_name, t_s, message)`` items: the control thread only hands over the
+        cycle's values, the messages are built off its path (one queue item per call)."""
+        self._queue.offer(("call", build, args, 0.0, None))
 
     def metadata(self, name: str, data: Mapping[str, object]) -> None:
         """Queue a metadata record (values written as text; non-text values as JSON)."""
@@ -116,6 +128,10 @@ class McapRecorder:
         return enc(message)
 
     def _handle(self, item: tuple) -> None:
+        if item[0] == "call":
+            for sub in item[1](*item[2]):
+                self._handle(sub)
+            return
         kind, topic, schema, t_s, message = item
         with self._lock:
             if self._closed:
