@@ -53,15 +53,15 @@ def _cmd(seq, t, action="resume", epoch="e1", **fields):
 
 def test_messages_of_the_liveness_kinds_are_validated():
     c = Codec()
-    for body, reason in (({"state": "running"}, "'epoch'"),
-                         ({"epoch": "e1", "state": "asleep"}, "'state' must be one of"),
-                         ({"epoch": "e1", "state": "running", "echo": {"R2": [1.0]}}, "echo['R2'] must be [t1, t2]")):
+    for body, reason in (({"state": "running"}, "heartbeat message: body.epoch: must be an id"),
+                         ({"epoch": "e1", "state": "asleep"}, "body.state: must be one of"),
+                         ({"epoch": "e1", "state": "running", "echo": {"R2": [1.0]}}, "body.echo['R2']: must be [t1, t2]")):
         with pytest.raises(MessageError) as err:
             c.encode(Message("heartbeat", "server", 1, 0.0, body))
         assert reason in str(err.value)
-    with pytest.raises(MessageError, match="'epoch'"):
+    with pytest.raises(MessageError, match=r"^command message: body\.epoch: "):
         c.encode(Message("command", "server", 1, 0.0, {"target": "*", "action": "stop"}))
-    with pytest.raises(MessageError, match="'ok'"):
+    with pytest.raises(MessageError, match=r"^preflight message: body\.ok: must be true or false"):
         c.encode(Message("preflight", "R2", 1, 0.0, {"robot": "R2", "machine": "pc2"}))
 
 

@@ -29,9 +29,11 @@ the table are ignored, so version 1 can grow optional fields; anything else that
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any
+
+from rhlf.schema import fields
+from rhlf.schema.fields import FieldError
 
 __all__ = ["CameraFixMessage", "CameraMessageError", "MAX_MESSAGE_BYTES", "MESSAGE_TYPE", "VERSION", "decode_fix", "encode_fix"]
 
@@ -112,65 +114,53 @@ def decode_fix(data: bytes | str) -> CameraFixMessage:
         raise CameraMessageError(f"version must be an integer, got {version!r}")
     if version != VERSION:
         raise CameraMessageError(f"unknown version {version} (this receiver reads version {VERSION})")
-    for key in ("robot", "t_image", "x", "y"):
-        if key not in doc:
-            raise CameraMessageError(f"missing field {key!r}")
-    cov = doc.get("cov")
-    if cov is not None:
-        if not isinstance(cov, list) or not all(isinstance(row, list) for row in cov):
-            raise CameraMessageError("cov must be a list of rows")
-        cov = tuple(tuple(_number(v, "cov") for v in row) for row in cov)
-    return CameraFixMessage(
-        robot=doc["robot"],
-        t_image_s=_number(doc["t_image"], "t_image"),
-        x_m=_number(doc["x"], "x"),
-        y_m=_number(doc["y"], "y"),
-        theta_rad=None if doc.get("theta") is None else _number(doc["theta"], "theta"),
-        cov=cov,
-        seq=doc.get("seq"),
-        source=doc.get("source"),
-    )
+    try:
+        for key in ("robot", "t_image", "x", "y"):
+            if key not in doc:
+                raise FieldError(key, "missing")
+        theta = None if doc.get("theta") is None else fields.number(doc["theta"], "theta")
+        cov = doc.get("cov")
+        return CameraFixMessage(
+            robot=doc["robot"],
+            t_image_s=fields.number(doc["t_image"], "t_image"),
+            x_m=fields.number(doc["x"], "x"),
+            y_m=fields.number(doc["y"], "y"),
+            theta_rad=theta,
+            cov=None if cov is None else fields.matrix(cov, "cov", 2 if theta is None else 3),
+            seq=doc.get("seq"),
+            source=doc.get("source"),
+        )
+    except FieldError as exc:
+        raise CameraMessageError(str(exc)) from None
 
 
 def _reject_constant(name: str) -> float:
     raise CameraMessageError(f"{name} is not a valid JSON number")
 
 
-def _number(v: Any, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise CameraMessageError(f"{name} must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise CameraMessageError(f"{name} must be finite")
-    return v
-
-
 def _validate(msg: CameraFixMessage) -> None:
-    if not isinstance(msg.robot, str) or not 0 < len(msg.robot) <= _MAX_NAME:
-        raise CameraMessageError(f"robot must be a non-empty string of at most {_MAX_NAME} characters")
-    for name in ("t_image_s", "x_m", "y_m"):
-        _number(getattr(msg, name), name)
-    if msg.theta_rad is not None:
-        _number(msg.theta_rad, "theta_rad")
-    if msg.seq is not None and (type(msg.seq) is not int or msg.seq < 0):
-        raise CameraMessageError(f"seq must be a non-negative integer, got {msg.seq!r}")
-    if msg.source is not None and (not isinstance(msg.source, str) or len(msg.source) > _MAX_NAME):
-        raise CameraMessageError(f"source must be a string of at most {_MAX_NAME} characters")
-    if msg.cov is not None:
-        _check_cov(msg.cov, 2 if msg.theta_rad is None else 3)
+    try:
+        fields.string(msg.robot, "robot", limit=_MAX_NAME)
+        for name in ("t_image_s", "x_m", "y_m"):
+            fields.number(getattr(msg, name), name)
+        if msg.theta_rad is not None:
+            fields.number(msg.theta_rad, "theta_rad")
+        if msg.seq is not None:
+            fields.integer(msg.seq, "seq", lo=0)
+        if msg.source is not None:
+            fields.string(msg.source, "source", limit=_MAX_NAME, empty=True)
+        if msg.cov is not None:
+            _check_cov(fields.matrix(msg.cov, "cov", 2 if msg.theta_rad is None else 3))
+    except FieldError as exc:
+        raise CameraMessageError(str(exc)) from None
 
 
-def _check_cov(cov: Any, n: int) -> None:
-    rows = [list(r) for r in cov]
-    if len(rows) != n or any(len(r) != n for r in rows):
-        raise CameraMessageError(f"cov must be {n}x{n} for a fix {'without' if n == 2 else 'with'} theta")
-    for r in rows:
-        for v in r:
-            _number(v, "cov")
+def _check_cov(rows: tuple[tuple[float, ...], ...]) -> None:
+    n = len(rows)
     for i in range(n):
         for j in range(i):
             if abs(rows[i][j] - rows[j][i]) > 1e-12 + 1e-9 * max(abs(rows[i][j]), abs(rows[j][i])):
-                raise CameraMessageError("cov must be symmetric")
+                raise FieldError("cov", "must be symmetric")
     # positive definite: the leading principal minors are positive (Sylvester)
     a = rows
     m1 = a[0][0]
@@ -183,4 +173,4 @@ def _check_cov(cov: Any, n: int) -> None:
             + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
         )
     if not all(m > 0.0 for m in minors):
-        raise CameraMessageError("cov must be positive definite")
+        raise FieldError("cov", "must be positive definite")

@@ -38,13 +38,14 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from rhlf.estimation.camera_msg import CameraFixMessage, encode_fix
+from rhlf.schema.fields import ID_PATTERN
 from rhlf.vision.calibration import CalibrationError, load_calibration
 from rhlf.vision.sources import SourceError, open_source
 from rhlf.vision.station import CameraPipeline, CameraSetup, PipelineStats
 
 from .bus import TeamBus
 from .camera_udp import CameraUdpSender
-from .config import _ID, ConfigError, _file, _num, _str, _table, _unknown, load_lab_config
+from .config import ConfigError, _file, _num, _str, _table, _unknown, config_errors, load_lab_config
 from .messages import Message, MessageError, fix_body
 
 __all__ = ["FixPublisher", "StationConfig", "load_station_config", "run_station"]
@@ -76,7 +77,7 @@ def _udp_target(v: object, where: str) -> tuple[str, int]:
 
 def _camera(name: str, d: Mapping, base: Path) -> CameraSetup:
     w = f"cameras.{name}."
-    if not _ID.match(name):
+    if not ID_PATTERN.match(name):
         raise ConfigError(w[:-1], "a camera id is 1-64 characters [A-Za-z0-9_.-]")
     _unknown(d, {"calibration", "source", "latency_s", "time_offset_s", "frame_rate_hz", "model_std_m",
                  "model_std_rad"}, w)
@@ -96,6 +97,7 @@ def _camera(name: str, d: Mapping, base: Path) -> CameraSetup:
                        rate, std_m, _num(d, "model_std_rad", w, CameraSetup.model_std_rad, lo=0.0))
 
 
+@config_errors()
 def station_config_from_dict(d: Mapping, base: Path, source: str = "") -> StationConfig:
     """Validate a parsed workstation configuration; raises ConfigError naming the field."""
     _unknown(d, {"station", "cameras"}, "")

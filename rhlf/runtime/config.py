@@ -88,9 +88,10 @@ import json
 import math
 import re
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -102,17 +103,19 @@ from rhlf.control.gains import GAIN_MODES
 from rhlf.control.geometry import BearingFrame
 from rhlf.formation.leader import LeaderProgram, Segment
 from rhlf.formation.scenario import Scenario, load_scenario
+from rhlf.schema import fields
+from rhlf.schema.fields import FieldError
 
 from .calibration_store import CalibrationSettings
 from .limits import TABLE_KEYS as LIMITS_KEYS, LimitsTable
 from .zenoh_bus import ZenohSettings
 
 
-class ConfigError(ValueError):
-    """An invalid lab configuration; the message starts with the dotted field name."""
+class ConfigError(FieldError):
+    """An invalid lab configuration; the message starts with the dotted field name (:attr:`field`)."""
 
     def __init__(self, field_name: str, problem: str) -> None:
-        super().__init__(f"{field_name}: {problem}")
+        super().__init__(field_name, problem)
         self.field = field_name
 
 
@@ -122,7 +125,6 @@ BUS_BACKENDS = ("zenoh", "inprocess")
 CLOCKS = ("real", "virtual")
 _ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
 _PORT_PREFIXES = ("/dev/", "socket://", "rfc2217://", "emu://", "loop://", "spy://", "COM")
-_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 #: Default noise of the measured tracking error for the noise-aware `fast` design (σ m, σ rad).
 DEFAULT_ERROR_NOISE = (0.01, 0.015)
 
@@ -229,16 +231,11 @@ def _table(d: Mapping, key: str, where: str, required: bool = False) -> Mapping:
         if required:
             raise ConfigError(f"{where}{key}", "missing table")
         return {}
-    v = d[key]
-    if not isinstance(v, Mapping):
-        raise ConfigError(f"{where}{key}", f"must be a table, got {type(v).__name__}")
-    return v
+    return fields.table(d[key], f"{where}{key}")
 
 
 def _unknown(d: Mapping, allowed: set[str], where: str) -> None:
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(f"{where}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    fields.known_keys(d, allowed, where.rstrip("."))
 
 
 def _str(d: Mapping, key: str, where: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
@@ -246,34 +243,20 @@ def _str(d: Mapping, key: str, where: str, default: str | None = None, choices: 
         if default is None:
             raise ConfigError(f"{where}{key}", "missing")
         return default
-    v = d[key]
-    if not isinstance(v, str) or not v:
-        raise ConfigError(f"{where}{key}", f"must be a non-empty string, got {v!r}")
-    if choices is not None and v not in choices:
-        raise ConfigError(f"{where}{key}", f"must be one of {', '.join(choices)}; got {v!r}")
-    return v
+    v = fields.string(d[key], f"{where}{key}")
+    return v if choices is None else fields.choice(v, f"{where}{key}", choices)
 
 
 def _num(d: Mapping, key: str, where: str, default: float, lo: float | None = None, positive: bool = False) -> float:
-    if key not in d:
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ConfigError(f"{where}{key}", f"must be a finite number, got {v!r}")
-    if positive and not v > 0:
-        raise ConfigError(f"{where}{key}", f"must be > 0, got {v!r}")
-    if lo is not None and v < lo:
-        raise ConfigError(f"{where}{key}", f"must be >= {lo}, got {v!r}")
-    return float(v)
+    return fields.number(d[key], f"{where}{key}", lo=lo, positive=positive) if key in d else default
 
 
 def _int(d: Mapping, key: str, where: str, default: int, lo: int = 0, hi: int | None = None) -> int:
-    if key not in d:
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
-        raise ConfigError(f"{where}{key}", f"must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
-    return v
+    return fields.integer(d[key], f"{where}{key}", lo=lo, hi=hi) if key in d else default
+
+
+def _bool(d: Mapping, key: str, where: str, default: bool = False) -> bool:
+    return fields.boolean(d[key], f"{where}{key}") if key in d else default
 
 
 def _file(d: Mapping, key: str, where: str, base: Path, required: bool = False) -> str | None:
@@ -333,9 +316,7 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
     connect = _endpoints(d, "connect", w)
     tls = dict(tls_root_ca=_file(d, "tls_root_ca", w, base), tls_certificate=_file(d, "tls_certificate", w, base),
                tls_private_key=_file(d, "tls_private_key", w, base))
-    client_auth = d.get("tls_client_auth", False)
-    if not isinstance(client_auth, bool):
-        raise ConfigError(f"{w}tls_client_auth", "must be true or false")
+    client_auth = _bool(d, "tls_client_auth", w)
     if any(e.startswith(("tls/", "quic/")) for e in listen) and not (tls["tls_certificate"] and tls["tls_private_key"]):
         raise ConfigError(f"{w}tls_certificate", "a tls/ or quic/ listen endpoint needs tls_certificate and "
                                                  "tls_private_key")
@@ -347,12 +328,10 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
     if (user is None) != (password is None):
         raise ConfigError(f"{w}{'password' if user is not None else 'user'}", "user and password go together")
     for k, v in (("user", user), ("password", password)):
-        if v is not None and (not isinstance(v, str) or not v):
-            raise ConfigError(f"{w}{k}", "must be a non-empty string")
+        if v is not None:
+            fields.string(v, f"{w}{k}")
     dictionary = _file(d, "dictionary_file", w, base)
-    plaintext_ok = d.get("allow_plaintext_network", False)
-    if not isinstance(plaintext_ok, bool):
-        raise ConfigError(f"{w}allow_plaintext_network", "must be true or false")
+    plaintext_ok = _bool(d, "allow_plaintext_network", w)
     for i, e in enumerate(listen):
         if not is_loopback_endpoint(e) and e.startswith(("tcp/", "udp/")) and not plaintext_ok:
             raise ConfigError(f"{w}listen[{i}]", f"{e} listens beyond this machine without TLS; use a tls/ endpoint "
@@ -385,8 +364,10 @@ def _camera(d: Mapping, base: Path) -> CameraConfig:
         raise ConfigError(f"{w}station", f"only for the udp and vision cameras (the workstation's calibrations); "
                                          f"camera.source is {source}")
     ids = d.get("ids", [])
-    if not isinstance(ids, list) or not all(isinstance(i, str) and _ID.match(i) for i in ids):
-        raise ConfigError(f"{w}ids", f"must be a list of sender ids of 1-64 characters [A-Za-z0-9_.-], got {ids!r}")
+    if not isinstance(ids, list):
+        raise ConfigError(f"{w}ids", f"must be a list of sender ids such as [\"ceiling-1\"], got {ids!r}")
+    for i, cam in enumerate(ids):
+        fields.ident(cam, f"{w}ids[{i}]")
     if source == "vision" and not ids:
         raise ConfigError(f"{w}ids", "camera source vision needs the camera workstations' ids, e.g. [\"ceiling-1\"]")
     host = _str(d, "udp_host", w, "127.0.0.1")
@@ -443,10 +424,11 @@ def read_leader_file(path: str | Path) -> LeaderProgram:
 
 
 def _marker(v: Any, where: str) -> tuple[float, float]:
-    if (not isinstance(v, list) or len(v) != 2
-            or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v)):
-        raise ConfigError(where, f"must be two finite numbers [x, y] (m, body frame), got {v!r}")
-    return (float(v[0]), float(v[1]))
+    try:
+        x, y = fields.numbers(v, where, 2)
+    except FieldError:
+        raise ConfigError(where, f"must be two finite numbers [x, y] (m, body frame), got {v!r}") from None
+    return (x, y)
 
 
 def _calibration(d: Mapping, robots: Mapping[str, RobotConfig], base: Path,
@@ -454,10 +436,7 @@ def _calibration(d: Mapping, robots: Mapping[str, RobotConfig], base: Path,
     """Per robot, or None when off; ``cameras``: the camera workstations' ids, each with its own latency (fixes
     relayed by the group server share the unnamed camera's)."""
     _unknown(d, {"enabled", "dir", "marker_offset_m", "markers"}, "calibration.")
-    enabled = d.get("enabled", False)
-    if not isinstance(enabled, bool):
-        raise ConfigError("calibration.enabled", f"must be true or false, got {enabled!r}")
-    if not enabled:
+    if not _bool(d, "enabled", "calibration."):
         return None
     folder = Path(_str(d, "dir", "calibration.", "calibration")).expanduser()
     folder = folder if folder.is_absolute() else base / folder
@@ -497,8 +476,8 @@ def _robots(d: Mapping, scenario: Scenario) -> dict[str, RobotConfig]:
             raise ConfigError(f"{w}port", f"not a port pyserial can open: {port!r} (a /dev/... device, "
                                           "socket://host:port, or emu://NAME)")
         host = table.get("host")
-        if host is not None and (not isinstance(host, str) or not host):
-            raise ConfigError(f"{w}host", "must be a host name")
+        if host is not None:
+            fields.string(host, f"{w}host")
         if (host, port) in ports:
             raise ConfigError(f"{w}port", f"{port} is already the port of {ports[host, port]}"
                                           + (f" on {host}" if host else " (give each robot's host if they differ)"))
@@ -523,6 +502,19 @@ def _robots(d: Mapping, scenario: Scenario) -> dict[str, RobotConfig]:
 
 # ------------------------------------------------------------------------------------------ entry points
 
+@contextmanager
+def config_errors() -> Iterator[None]:
+    """Inside it (``with``, or as a decorator), an error of the shared field readers (:mod:`rhlf.schema.fields`)
+    is raised as a :class:`ConfigError` of the same path and problem."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except FieldError as exc:
+        raise ConfigError(exc.path, exc.problem) from None
+
+
+@config_errors()
 def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", source: str = "") -> LabConfig:
     """Validate a parsed configuration; relative file paths are taken from ``base_dir``."""
     base = Path(base_dir)
@@ -534,8 +526,7 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
     name = _str(team, "name", "team.", "lab")
     server_id = _str(team, "server_id", "team.", "server")
     for k, v in (("name", name), ("server_id", server_id)):
-        if not _ID.match(v):
-            raise ConfigError(f"team.{k}", f"must be 1-64 characters [A-Za-z0-9_.-], got {v!r}")
+        fields.ident(v, f"team.{k}")
     sc = _table(d, "scenario", "", required=True)
     _unknown(sc, {"file", "gains", "bearing", "error_noise"}, "scenario.")
     ref = _str(sc, "file", "scenario.")
@@ -555,11 +546,12 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
     error_noise: tuple[float, float] | None = DEFAULT_ERROR_NOISE
     if "error_noise" in sc:
         en = sc["error_noise"]
-        if (not isinstance(en, list) or len(en) != 2
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
-                           for x in en)):
-            raise ConfigError("scenario.error_noise", f"must be [sigma_m, sigma_rad] (two numbers >= 0), got {en!r}")
-        error_noise = None if en == [0, 0] else (float(en[0]), float(en[1]))
+        try:
+            sm, sr = fields.numbers(en, "scenario.error_noise", 2, lo=0.0)
+        except FieldError:
+            raise ConfigError("scenario.error_noise", f"must be [sigma_m, sigma_rad] (two numbers >= 0), "
+                                                      f"got {en!r}") from None
+        error_noise = None if (sm, sr) == (0.0, 0.0) else (sm, sr)
     stale = _num(team, "stale_after_s", "team.", 0.5, positive=True)
     lost = _num(team, "lost_after_s", "team.", 2.0, positive=True)
     if lost <= stale:
@@ -604,8 +596,8 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
         raise ConfigError("emulator", "no robot is emulated (emu://), so this table has no effect; remove it")
     duration = _num(team, "duration_s", "team.", scenario.duration, positive=True)
     log_dir = team.get("log_dir")
-    if log_dir is not None and (not isinstance(log_dir, str) or not log_dir):
-        raise ConfigError("team.log_dir", "must be a folder path")
+    if log_dir is not None:
+        fields.string(log_dir, "team.log_dir")
     liveness = _liveness(team)
     return LabConfig(name=name, server_id=server_id, scenario=scenario, gains=gains, bearing=bearing,
                      error_noise=error_noise, robots=robots,

@@ -57,7 +57,8 @@ Kinds and their bodies:
     ``postures``: {robot: posture body}, ``lost``: [robot ids], ``formation``: name in force or null.
 
 Validation (:func:`decode`) never trusts a field: wrong types, non-finite numbers, missing fields, unknown kinds,
-unknown versions and oversize documents raise :class:`MessageError` with the reason. Fields not listed are
+unknown versions and oversize documents raise :class:`MessageError` with the reason, naming the field's path
+(``posture message: body.std[1]: must be >= 0, got -1``; the readers of :mod:`rhlf.schema.fields`). Fields not listed are
 ignored, so version 1 can grow optional fields.
 """
 from __future__ import annotations
@@ -65,10 +66,11 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import math
-import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping
+
+from rhlf.schema import fields
+from rhlf.schema.fields import FieldError, join
 
 VERSION = 1
 #: Largest encoded message accepted (bytes).
@@ -85,7 +87,6 @@ PLAN_DECIMALS = 4
 HEARTBEAT_STATES = ("waiting", "running", "stopped")
 AGENT_STATES = ("starting", "waiting", "running", "holding", "stopped", "link_lost", "exited")
 ACTIONS = ("start", "stop", "resume", "teleop", "shutdown")
-_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
 class MessageError(ValueError):
@@ -105,39 +106,43 @@ class Message:
 
 
 # ------------------------------------------------------------------------------------------ field checks
+# Each check reads a body at path ``where`` (``body``) with the shared field readers; a FieldError names the
+# field's path (``body.std[1]``) and becomes a MessageError in validate_document.
 
 def _num(d: Mapping, key: str, where: str, required: bool = True) -> float | None:
-    if key not in d or d[key] is None:
+    x = d.get(key)
+    if x is None:
         if required:
-            raise MessageError(f"{where}: missing field {key!r}")
+            raise FieldError(join(where, key), "missing")
         return None
-    x = d[key]
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise MessageError(f"{where}: field {key!r} must be a number, got {type(x).__name__}")
-    if not math.isfinite(x):
-        raise MessageError(f"{where}: field {key!r} must be finite, got {x!r}")
-    return float(x)
+    return fields.number(x, join(where, key))
 
 
 def _ident(d: Mapping, key: str, where: str) -> str:
-    x = d.get(key)
-    if not isinstance(x, str) or not _ID.match(x):
-        raise MessageError(f"{where}: field {key!r} must be an id of 1-64 characters [A-Za-z0-9_.-], got {x!r}")
-    return x
+    return fields.ident(d.get(key), join(where, key))
 
 
 def _text(d: Mapping, key: str, where: str, limit: int = 500) -> str:
-    x = d.get(key, "")
-    if not isinstance(x, str) or len(x) > limit:
-        raise MessageError(f"{where}: field {key!r} must be a string of at most {limit} characters")
-    return x
+    return fields.string(d.get(key, ""), join(where, key), limit=limit, empty=True)
 
 
 def _choice(d: Mapping, key: str, where: str, choices: tuple[str, ...]) -> str:
-    x = d.get(key)
-    if x not in choices:
-        raise MessageError(f"{where}: field {key!r} must be one of {list(choices)}, got {x!r}")
+    return fields.choice(d.get(key), join(where, key), choices)
+
+
+def _flag(d: Mapping, key: str, where: str) -> bool:
+    return fields.boolean(d.get(key, False), join(where, key))
+
+
+def _list(d: Mapping, key: str, where: str, limit: int) -> list:
+    x = d.get(key, [])
+    if not isinstance(x, list) or len(x) > limit:
+        raise FieldError(join(where, key), f"must be a list of at most {limit} items")
     return x
+
+
+def _object(d: Mapping, key: str, where: str) -> Mapping:
+    return fields.table(d.get(key), join(where, key), "an object")
 
 
 def _check_posture(b: Mapping, where: str) -> None:
@@ -145,20 +150,10 @@ def _check_posture(b: Mapping, where: str) -> None:
     for k in ("t_pose", "x", "y", "theta", "v", "w"):
         _num(b, k, where)
     if b.get("std") is not None:
-        s = b["std"]
-        if not isinstance(s, list) or len(s) != 3:
-            raise MessageError(f"{where}: field 'std' must be a list of 3 numbers")
-        for i in range(3):
-            if _num({"s": s[i]}, "s", f"{where} std[{i}]") < 0:
-                raise MessageError(f"{where}: std[{i}] must be >= 0")
+        fields.numbers(b["std"], join(where, "std"), 3, lo=0.0)
     _choice(b, "state", where, AGENT_STATES)
     if b.get("limits") is not None:
-        lim = b["limits"]
-        if not isinstance(lim, list) or len(lim) != 4:
-            raise MessageError(f"{where}: field 'limits' must be a list of 4 numbers")
-        for i in range(4):
-            if not _num({"l": lim[i]}, "l", f"{where} limits[{i}]") > 0:
-                raise MessageError(f"{where}: limits[{i}] must be > 0")
+        fields.numbers(b["limits"], join(where, "limits"), 4, positive=True)
 
 
 def _check_status(b: Mapping, where: str) -> None:
@@ -167,8 +162,7 @@ def _check_status(b: Mapping, where: str) -> None:
     _text(b, "reason", where)
     _text(b, "link", where, 64)
     _num(b, "paused_at", where, required=False)
-    if not isinstance(b.get("team_stop", False), bool):
-        raise MessageError(f"{where}: field 'team_stop' must be true or false")
+    _flag(b, "team_stop", where)
 
 
 def _check_heartbeat(b: Mapping, where: str) -> None:
@@ -176,12 +170,11 @@ def _check_heartbeat(b: Mapping, where: str) -> None:
     _choice(b, "state", where, HEARTBEAT_STATES)
     echo = b.get("echo", {})
     if not isinstance(echo, dict) or len(echo) > 256:
-        raise MessageError(f"{where}: field 'echo' must be an object of at most 256 robots")
+        raise FieldError(join(where, "echo"), "must be an object of at most 256 robots")
     for name, pair in echo.items():
         if not isinstance(pair, list) or len(pair) != 2:
-            raise MessageError(f"{where}: echo[{name!r}] must be [t1, t2]")
-        for i in range(2):
-            _num({"t": pair[i]}, "t", f"{where} echo[{name!r}][{i}]")
+            raise FieldError(join(where, f"echo[{name!r}]"), "must be [t1, t2]")
+        fields.numbers(pair, join(where, f"echo[{name!r}]"), 2)
     _text(b, "config_hash", where, 128)
     _text(b, "code_version", where, 128)
 
@@ -193,13 +186,10 @@ def _check_clock(b: Mapping, where: str) -> None:
 def _check_preflight(b: Mapping, where: str) -> None:
     _ident(b, "robot", where)
     _text(b, "machine", where, 255)
-    if not isinstance(b.get("ok"), bool):
-        raise MessageError(f"{where}: field 'ok' must be true or false")
-    problems = b.get("problems", [])
-    if not isinstance(problems, list) or len(problems) > 32:
-        raise MessageError(f"{where}: field 'problems' must be a list of at most 32 texts")
-    for i in range(len(problems)):
-        _text({"p": problems[i]}, "p", f"{where} problems[{i}]")
+    fields.boolean(b.get("ok"), join(where, "ok"))
+    problems = _list(b, "problems", where, 32)
+    for i, p in enumerate(problems):
+        fields.string(p, join(join(where, "problems"), i), limit=500, empty=True)
     _text(b, "config_hash", where, 128)
     _text(b, "code_version", where, 128)
     for k in ("clock_offset_s", "clock_delay_s", "clock_bound_s", "battery_v", "low_battery_v"):
@@ -214,33 +204,26 @@ def _check_fix(b: Mapping, where: str) -> None:
     for k in ("std_m", "std_rad"):
         val = _num(b, k, where, required=False)
         if val is not None and not val > 0:
-            raise MessageError(f"{where}: field {k!r} must be > 0")
+            raise FieldError(join(where, k), f"must be > 0, got {val!r}")
     cov = b.get("cov")
     if cov is not None:
         n = 2 if b.get("theta") is None else 3
-        if not (isinstance(cov, list) and len(cov) == n and all(isinstance(r, list) and len(r) == n for r in cov)):
-            raise MessageError(f"{where}: field 'cov' must be a {n}x{n} list of rows")
-        for i, row in enumerate(cov):
-            for j in range(n):
-                _num({"c": row[j]}, "c", f"{where} cov[{i}][{j}]")
-        if any(not cov[i][i] > 0 for i in range(n)):
-            raise MessageError(f"{where}: field 'cov' must have positive variances")
+        rows = fields.matrix(cov, join(where, "cov"), n)
+        if any(not rows[i][i] > 0 for i in range(n)):
+            raise FieldError(join(where, "cov"), "must have positive variances")
 
 
 def _check_formation(b: Mapping, where: str) -> None:
     _num(b, "t0", where)
-    s = b.get("schedule")
-    if not isinstance(s, dict):
-        raise MessageError(f"{where}: field 'schedule' must be an object")
+    s = _object(b, "schedule", where)
     # the structure is checked by rhlf.formation.graph when the receiver builds the schedule (FormationError)
     for k in ("robots", "formations", "schedule"):
         if k not in s:
-            raise MessageError(f"{where}: schedule lacks {k!r}")
+            raise FieldError(join(join(where, "schedule"), k), "missing")
 
 
 def _check_command(b: Mapping, where: str) -> None:
-    target = b.get("target")
-    if target != "*":
+    if b.get("target") != "*":
         _ident(b, "target", where)
     action = _choice(b, "action", where, ACTIONS)
     _ident(b, "epoch", where)
@@ -254,16 +237,13 @@ def _check_command(b: Mapping, where: str) -> None:
 
 
 def _check_team(b: Mapping, where: str) -> None:
-    p = b.get("postures")
-    if not isinstance(p, dict):
-        raise MessageError(f"{where}: field 'postures' must be an object")
+    p = _object(b, "postures", where)
     for name, body in p.items():
-        if not isinstance(body, dict):
-            raise MessageError(f"{where}: posture of {name!r} must be an object")
-        _check_posture(body, f"{where} postures[{name!r}]")
+        at = join(join(where, "postures"), name)
+        _check_posture(fields.table(body, at, "an object"), at)
     lost = b.get("lost", [])
     if not isinstance(lost, list) or not all(isinstance(x, str) for x in lost):
-        raise MessageError(f"{where}: field 'lost' must be a list of robot ids")
+        raise FieldError(join(where, "lost"), "must be a list of robot ids")
 
 
 def _check_plan(b: Mapping, where: str) -> None:
@@ -355,16 +335,13 @@ def validate_document(doc: Mapping) -> None:
     kind = doc.get("kind")
     if kind not in KINDS:
         raise MessageError(f"unknown message kind {kind!r} (known: {list(KINDS)})")
-    where = f"{kind} message"
-    _ident(doc, "sender", where)
-    seq = doc.get("seq")
-    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-        raise MessageError(f"{where}: field 'seq' must be an integer >= 0, got {seq!r}")
-    _num(doc, "t", where)
-    body = doc.get("body")
-    if not isinstance(body, dict):
-        raise MessageError(f"{where}: field 'body' must be an object")
-    _CHECKS[kind](body, where)
+    try:
+        _ident(doc, "sender", "")
+        fields.integer(doc.get("seq"), "seq", lo=0)
+        _num(doc, "t", "")
+        _CHECKS[kind](_object(doc, "body", ""), "body")
+    except FieldError as exc:
+        raise MessageError(f"{kind} message: {exc}") from None
 
 
 def authorised(msg: Message, server_id: str, cameras: frozenset[str] | tuple[str, ...] = ()) -> str | None:
