@@ -204,7 +204,8 @@ class RobotAgent:
         self.cycles = 0
         self.events: list[tuple[float, str]] = []
         self.latencies_s: deque[float] = deque(maxlen=100_000)
-        """Wall time (s) from each SIP's arrival to its command written, the latest 100 000 cycles."""
+        """Wall time (s) from the serial read returning each SIP's last byte to its command written, the latest
+        100 000 cycles."""
         self._seq = 0
         self._cond = threading.Condition()
         self._cycle_lock = threading.Lock()
@@ -412,14 +413,15 @@ class RobotAgent:
 
     # ------------------------------------------------------------------ client input
     def _on_sip(self, state) -> None:
-        t_wall = time.perf_counter()
+        # the latency runs from the instant the serial read returned the SIP's last byte (the client's stamp)
+        t_read = state.read_monotonic if state.read_monotonic is not None else time.monotonic()
         self._sip_arrived = self.robot.timer.now()  # monotonic (or virtual): the missed-SIP timer's start
         if self.settings.control_in_reader:
             if self._closed or self._stop.is_set():
                 return
             try:
                 with self._cycle_lock:
-                    self._cycle(state, t_wall)
+                    self._cycle(state, t_read)
             except Exception as exc:  # noqa: BLE001 - any failure must stop the robot
                 self.error = exc
                 log.exception("%s: control cycle failed; stopping the robot", self.name)
@@ -429,7 +431,7 @@ class RobotAgent:
             return
         with self._cond:
             self._pending = state
-            self._pending_wall = t_wall
+            self._pending_wall = t_read
             self._cond.notify_all()
 
     def _on_link(self, link_state, reason: str) -> None:
@@ -465,7 +467,7 @@ class RobotAgent:
                             and self.robot.link_state is LinkState.CONNECTED \
                             and timer.now() - self._sip_arrived >= missed_after - 1e-9:
                         with self._cycle_lock:
-                            self._cycle(self._predicted(clock.now()), time.perf_counter())
+                            self._cycle(self._predicted(clock.now()), time.monotonic())
                     continue
                 with self._cycle_lock:
                     self._cycle(sip, t_wall)
@@ -486,7 +488,7 @@ class RobotAgent:
                 return False
             if self._pending is None:
                 self._pending = self._predicted(t)
-                self._pending_wall = time.perf_counter()
+                self._pending_wall = time.monotonic()
                 self._cond.notify_all()
             return True
 
@@ -494,7 +496,9 @@ class RobotAgent:
         last = self._last_sip
         return _Predicted(t, None, last.v, last.w)
 
-    def _cycle(self, sip, t_wall: float) -> None:
+    def _cycle(self, sip, t_read: float) -> None:
+        """One control cycle on ``sip`` (a SIP's state or a prediction); ``t_read``: ``time.monotonic()`` (s) when
+        the serial read returned the SIP's last byte, where the cycle's latency starts."""
         t = sip.t
         self._check_server()
         self._check_battery(sip)
@@ -523,7 +527,7 @@ class RobotAgent:
             d = self.core.decide(t_team, sip.v, sip.w, self._mono())
         if self.robot.link_state is LinkState.CONNECTED:
             self._send(d.v, d.w)
-        latency = time.perf_counter() - t_wall
+        latency = time.monotonic() - t_read
         self.latencies_s.append(latency)
         if own is not None:        # after the command: the team's news must not delay this robot's command
             self._publish_posture(t_team, est, sip, d.state)

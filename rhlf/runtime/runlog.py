@@ -14,7 +14,8 @@ Columns (SI units; empty where a value does not apply, e.g. errors for the leade
     k_x, k_theta, k_y            gains used (1/s, 1/s, 1/m²)
     x_d, y_d, theta_d, v_d, w_d  desired posture and motion (m, m, rad, m/s, rad/s)
     decision_time_s              time of the gain decision (s)
-    latency_s                    wall time from the SIP's arrival to the command written (s)
+    latency_s                    wall time from the serial read returning the SIP's last byte to the command
+                                 written to the port (s)
     reason                       why the robot holds or stopped (text)
 
 Rows are written by the log's own writer thread (:meth:`RunLog.write` only queues them, so a control cycle
