@@ -153,7 +153,7 @@ def test_hub_drop_fault_and_close():
     a, b = InProcessBus(hub), InProcessBus(hub)
     got = []
     b.subscribe("posture", got.append)
-    hub.drop = lambda key, data: key.endswith("/posture/R1")
+    hub.drop = lambda key, data: key.endswith("/robot/R1/posture")
     a.publish(_posture(robot="R1"))
     a.publish(_posture(robot="R2"))
     assert [m.sender for m in got] == ["R2"] and hub.dropped == 1

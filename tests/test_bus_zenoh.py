@@ -195,3 +195,46 @@ def test_tls_without_the_ca_is_refused(tmp_path):
     finally:
         for b in (stranger, friend, server):
             b.close()
+
+
+def _until(bus: ZenohBus, publish, wanted, timeout_s: float = 5.0) -> bool:
+    """Publish with ``publish(seq)`` until ``wanted()`` holds (the subscriptions need a moment to propagate)."""
+    deadline = time.monotonic() + timeout_s
+    seq = 0
+    while not wanted() and time.monotonic() < deadline:
+        seq += 1
+        publish(seq)
+        time.sleep(0.02)
+    return wanted()
+
+
+def test_the_router_forwards_a_follower_only_its_keys():
+    from rhlf.runtime.bus_keys import agent_interest
+    from rhlf.runtime.messages import fix_body
+
+    port = _free_port()
+    server = ZenohBus(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",)), prefix="rhlf/k")
+    r1, r2, r3 = (ZenohBus(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)), prefix="rhlf/k")
+                  for _ in range(3))
+    r3.set_interest(agent_interest("R3", ["R2"]))
+    heard: list[tuple[str, str, str]] = []
+    r3.subscribe(None, lambda m: heard.append((m.kind, m.sender, m.body.get("robot", ""))))
+
+    def posture(bus, robot):
+        return lambda seq: bus.publish(Message("posture", robot, seq, 0.1 * seq,
+                                               posture_body(robot, 0.1 * seq, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    try:
+        assert _until(r2, posture(r2, "R2"), lambda: ("posture", "R2", "R2") in heard)
+        # what R3 must not hear, then R2's posture again: the same link and priority keep them in order
+        for seq in range(1, 21):
+            posture(r1, "R1")(seq)
+            server.publish(Message("fix", "server", seq, 1.0, fix_body("R2", 0.9, 1.0, 2.0, 0.1)))
+            r2.publish(Message("clock", "R2", 1000 + seq, 1.0, {"robot": "R2"}))
+        server.publish(Message("fix", "server", 100, 1.0, fix_body("R3", 0.9, 1.0, 2.0, 0.1)))
+        before = len(heard)
+        assert _until(r2, posture(r2, "R2"), lambda: ("fix", "server", "R3") in heard and len(heard) > before + 1)
+        assert {h for h in heard} == {("posture", "R2", "R2"), ("fix", "server", "R3")}
+        assert r3.stats.received == len(heard) and r3.stats.rejected == 0, "nothing else crossed to R3's session"
+    finally:
+        for b in (r3, r2, r1, server):
+            b.close()

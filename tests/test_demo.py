@@ -117,7 +117,7 @@ def test_bus_losing_the_leaders_posture_makes_followers_hold_until_a_resume(tmp_
     def on_team(team):
         def drop(key, data):
             t0 = team.server.t0
-            return key.endswith("/posture/R1") and t0 is not None and 10.0 <= team.clock.now() - t0 < 11.5
+            return key.endswith("/robot/R1/posture") and t0 is not None and 10.0 <= team.clock.now() - t0 < 11.5
         team.hub.drop = drop
 
     def during(team, t):

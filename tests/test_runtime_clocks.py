@@ -77,7 +77,7 @@ def test_a_wall_clock_stepped_forward_trips_no_timer(team):
 def test_a_wall_clock_stepped_back_holds_no_timer_off(team):
     emu, hub, wall = team
     wall.step = -5.0
-    hub.drop = lambda key, data: key.endswith("/posture/R1")      # the leader goes silent (no word why)
+    hub.drop = lambda key, data: key.endswith("/robot/R1/posture")      # the leader goes silent (no word why)
     t0 = time.monotonic()
     assert wait_until(lambda: emu["R2"].true_velocity == (0.0, 0.0), 10), "R2 holds without its leader"
     # R2's staleness timer fired on the monotonic clock: well before the 5 s the step would have added

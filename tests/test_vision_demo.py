@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("cv2")
 
 from rhlf.runtime.demo import paper_experiments, run_experiment  # noqa: E402
+from rhlf.runtime.bus import InProcessBus  # noqa: E402
 from rhlf.runtime.emulated import CameraSettings, TeamSettings  # noqa: E402
 
 
@@ -19,7 +20,8 @@ def test_the_demo_runs_on_fixes_from_the_synthetic_cameras(tmp_path):
     def on_team(team):
         seen["team"] = team
         fixes = seen["fixes"] = []
-        team.buses[0].subscribe("fix", fixes.append)
+        observer = InProcessBus(team.hub, team.buses[0].prefix)      # hears every key of the team
+        observer.subscribe("fix", fixes.append)
 
     exp = paper_experiments()[0]
     res = run_experiment(exp, tmp_path, duration_s=3.0, settings=TeamSettings(camera=CameraSettings(kind="vision", image_size=(640, 360))),

@@ -68,6 +68,7 @@ from rhlf.formation.desired import RobotState
 from rhlf.formation.leader import LeaderProgram
 
 from .bus import TeamBus
+from .bus_keys import agent_interest, leaders_over
 from .calibration_store import CalibrationSession, CalibrationSettings, CalibrationStoreError
 from .cores import Decision, FollowerCore, LeaderCore
 from .limits import describe, limits_body, limits_from_body
@@ -220,6 +221,7 @@ class RobotAgent:
         """Cycles run on the prediction because a SIP was lost."""
         self._closed = False
         self.error: BaseException | None = None
+        self._listen_to_leaders()
         bus.subscribe("posture", self._on_posture)
         bus.subscribe("plan", self._on_plan)
         bus.subscribe("status", self._on_status)
@@ -288,7 +290,15 @@ class RobotAgent:
         if schedule != self.core.schedule:
             with self._cycle_lock:          # not in the middle of a cycle
                 self.core.set_schedule(schedule)
+            self._listen_to_leaders()
             self._event(f"new formation schedule from {msg.sender}")
+
+    def _listen_to_leaders(self) -> None:
+        """Receive from the bus what is addressed to this robot, the server's team-wide messages and the
+        postures, states and plans of every leader this robot follows anywhere in its schedule (so a formation
+        switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`)."""
+        leaders = leaders_over(self.core.schedule, self.name) if isinstance(self.core, FollowerCore) else ()
+        self._direct_bus.set_interest(agent_interest(self.name, leaders))
 
     # ------------------------------------------------------------------ the group server
     def team_now(self) -> float:

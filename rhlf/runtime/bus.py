@@ -1,18 +1,22 @@
 """The team bus: one interface, an in-process backend (here) and a Zenoh backend (:mod:`rhlf.runtime.zenoh_bus`).
 
-Every message travels under the key ``{prefix}/{kind}/{sender}`` as the bytes of :class:`~rhlf.runtime.messages.Codec`.
-A receiver decodes and validates each message before any callback sees it; a malformed, unknown-version or
+Every message travels as the bytes of :class:`~rhlf.runtime.messages.Codec` under the key of the robot it is
+about or addressed to, or a team-wide key (:mod:`rhlf.runtime.bus_keys`); each endpoint receives only the
+keys of its *interest* (key expressions, default everything), so an agent hears its leaders and what is
+addressed to it, not the whole team. A receiver decodes and validates each message before any callback sees it; a malformed, unknown-version or
 forged message is counted, logged with its reason (once per distinct reason and then every 100th) and dropped.
 An exception in a callback is logged, never propagated into the bus's delivery thread.
 
 Use::
 
     hub = InProcessHub()                   # one per team, for single-machine runs and tests
-    bus = InProcessBus(hub)                # one per agent or server
+    bus = InProcessBus(hub)                # one per agent or server (interest: every key)
+    bus.set_interest(agent_interest("R2", ["R1"]))   # or only what robot R2 needs
     bus.subscribe("posture", on_posture)   # callback(Message)
     bus.publish(Message("posture", "R1", seq, t, body))
 
-:class:`InProcessHub` delivers synchronously in the publisher's thread, in subscription order, so a
+:class:`InProcessHub` delivers synchronously in the publisher's thread, to the endpoints interested in the key
+(as a Zenoh router forwards only to matching subscribers), in subscription order, so a
 virtual-clock run is deterministic; it decodes each message once for all endpoints with the same team key, so
 their callbacks share one :class:`Message` and must not modify its body. It also carries the faults the tests
 need: ``hub.drop`` takes a predicate ``(key, data) -> bool`` that silently loses matching messages (e.g. one
@@ -23,8 +27,9 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterable
 
+from .bus_keys import EVERYTHING, key_of, matches, message_key
 from .messages import KINDS, Codec, Message, MessageError
 
 log = logging.getLogger(__name__)
@@ -44,16 +49,12 @@ class BusStats:
     """Rejections by reason (first 60 characters of the reason)."""
 
 
-def topic_key(prefix: str, kind: str, sender: str) -> str:
-    """The key a message is published under."""
-    return f"{prefix}/{kind}/{sender}"
-
-
 class TeamBus:
     """Common part of every backend: encoding, validation, dispatch by kind, statistics.
 
-    Subclasses implement :meth:`_put` (send bytes under a key) and call :meth:`_deliver` for every
-    received sample. ``prefix`` separates teams sharing one network.
+    Subclasses implement :meth:`_put` (send bytes under a key), :meth:`_interest_changed` (receive only the
+    keys of :attr:`interest`) and call :meth:`_deliver` for every received sample. ``prefix`` separates teams
+    sharing one network.
     """
 
     def __init__(self, prefix: str = "rhlf/team", codec: Codec | None = None) -> None:
@@ -63,6 +64,21 @@ class TeamBus:
         self._subs: dict[str | None, list[Callback]] = {}
         self._lock = threading.Lock()
         self.closed = False
+        self.interest: tuple[str, ...] = EVERYTHING
+        """The key expressions (relative to the prefix, :mod:`rhlf.runtime.bus_keys`) this endpoint receives."""
+
+    def set_interest(self, expressions: Iterable[str]) -> None:
+        """Receive only messages whose key matches one of ``expressions`` (relative to the prefix; Zenoh's
+        ``*`` and ``**``), from now on; the subscriptions by kind stay."""
+        expressions = tuple(dict.fromkeys(expressions))
+        if not expressions:
+            raise ValueError("an interest needs at least one key expression")
+        if expressions != self.interest:
+            self.interest = expressions
+            self._interest_changed()
+
+    def _interest_changed(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ sending
     def publish(self, msg: Message) -> None:
@@ -71,11 +87,12 @@ class TeamBus:
             return
         data = self.codec.encode(msg)
         self.stats.published += 1
-        self._put(topic_key(self.prefix, msg.kind, msg.sender), data)
+        self._put(key_of(self.prefix, msg), data)
 
-    def publish_raw(self, kind: str, sender: str, data: bytes) -> None:
-        """Send bytes as they are under the key of ``kind``/``sender`` (for tests of the receivers' validation)."""
-        self._put(topic_key(self.prefix, kind, sender), bytes(data))
+    def publish_raw(self, kind: str, sender: str, data: bytes, to: str | None = None) -> None:
+        """Send bytes as they are under the key of a ``kind`` message from ``sender`` addressed ``to`` a robot
+        (None: the team) (for tests of the receivers' validation)."""
+        self._put(message_key(self.prefix, kind, sender, to), bytes(data))
 
     def _put(self, key: str, data: bytes) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -96,7 +113,7 @@ class TeamBus:
         """The valid message under ``key``, or the reason it is not one."""
         try:
             msg = self.codec.decode(data)
-            expected = topic_key(self.prefix, msg.kind, msg.sender)
+            expected = key_of(self.prefix, msg)
             if key != expected:
                 raise MessageError(f"{msg.kind} message from {msg.sender!r} arrived under key {key!r}, "
                                    f"expected {expected!r}")
@@ -169,7 +186,7 @@ class InProcessHub:
             self.dropped += 1
             return
         with self._lock:
-            targets = [b for b in self._endpoints if b.prefix == prefix]
+            targets = [b for b in self._endpoints if b.prefix == prefix and b.wants(key)]
         decoded: dict = {}          # one decode per kind of codec (team key): the endpoints share the message
         for b in targets:
             codec = (type(b.codec), b.codec.key)
@@ -184,7 +201,20 @@ class InProcessBus(TeamBus):
     def __init__(self, hub: InProcessHub, prefix: str = "rhlf/team", codec: Codec | None = None) -> None:
         super().__init__(prefix, codec)
         self.hub = hub
+        self._matching: tuple[tuple[str, ...], dict[str, bool]] = (self.interest, {})
         hub.attach(self)
+
+    def wants(self, key: str) -> bool:
+        """True when ``key`` (with the prefix) matches this endpoint's interest (answers are remembered)."""
+        interest, known = self._matching        # one read: an interest changed meanwhile brings its own memory
+        hit = known.get(key)
+        if hit is None:
+            rel = key[len(self.prefix) + 1:]
+            hit = known[key] = any(matches(e, rel) for e in interest)
+        return hit
+
+    def _interest_changed(self) -> None:
+        self._matching = (self.interest, {})
 
     def _put(self, key: str, data: bytes) -> None:
         self.hub.send(key, data, self.prefix)

@@ -114,6 +114,7 @@ def _vision_fixes(cfg: LabConfig, name: str, estimator: PoseEstimator, bus=None)
         if b["robot"] == name and msg.sender in cfg.camera.ids and authorised(msg, cfg.server_id, cfg.camera.ids) is None:
             estimator.add_fix(*fix_args(b, cal.fix_std_m, cal.fix_std_rad), camera=msg.sender)
 
+    bus.set_interest((f"robot/{name}/fix/*",))        # this robot's fixes only (rhlf.runtime.bus_keys)
     bus.subscribe("fix", on_fix)
     return bus.close
 

@@ -39,11 +39,11 @@ Kinds and their bodies:
 ``formation`` (the group server: the schedule in force)
     ``t0`` (s, team time at which schedule time 0 falls), ``schedule``: the scenario TOML tables
     ``{"robots": [...], "group_leader": ..., "formations": {...}, "schedule": [...]}``.
-``heartbeat`` (the group server, every ``heartbeat_period_s``, at least 5 Hz)
-    ``epoch`` (random id the server chose at its start), ``state`` (``waiting``, ``running`` or ``stopped``),
-    ``echo`` ({robot: [t1, t2]}: the send time of that agent's latest ``clock`` message and its arrival time
-    at the server, both s; the heartbeat's own ``t`` is the reply's send time), ``config_hash``,
-    ``code_version``.
+``heartbeat`` (the group server, every ``heartbeat_period_s``, at least 5 Hz, to each robot)
+    optional ``target`` (the robot it is addressed to; absent: the team), ``epoch`` (random id the server
+    chose at its start), ``state`` (``waiting``, ``running`` or ``stopped``), ``echo`` ({robot: [t1, t2]}: the
+    send time of that agent's latest ``clock`` message and its arrival time at the server, both s; the
+    heartbeat's own ``t`` is the reply's send time), ``config_hash``, ``code_version``.
 ``command`` (the group server: leader and group commands)
     ``target`` (a robot id or ``"*"``), ``action`` (one of :data:`ACTIONS`), ``epoch`` (the server's), for
     ``teleop`` ``v`` (m/s) and ``w`` (rad/s), for ``start`` ``t0`` (s), for ``resume`` optional ``t0`` (s,
@@ -166,6 +166,8 @@ def _check_status(b: Mapping, where: str) -> None:
 
 
 def _check_heartbeat(b: Mapping, where: str) -> None:
+    if b.get("target") is not None:
+        _ident(b, "target", where)
     _ident(b, "epoch", where)
     _choice(b, "state", where, HEARTBEAT_STATES)
     echo = b.get("echo", {})

@@ -17,8 +17,8 @@ thread in real time):
 
 Liveness and safety (README's runtime section, ``hardware.md``): every step that is due (``heartbeat_period_s``,
 at most 0.2 s) starts with a ``heartbeat`` carrying the server's *epoch*, a random id chosen when the server
-starts, and the echo of every agent's latest ``clock`` message (the agents measure their clock offset from
-it). Every command carries the epoch. The start waits until every agent's ``preflight`` report passes and
+starts, addressed to each robot with the echo of its agent's latest ``clock`` message (the agents measure
+their clock offset from it). Every command carries the epoch. The start waits until every agent's ``preflight`` report passes and
 agrees with the server's configuration hash and code version (:meth:`preflight_problems`); a server that
 finds the team already started and holding (a restart) never starts it again: only :meth:`resume` moves it,
 with the schedule's origin shifted so that the schedule continues where the team paused.
@@ -35,6 +35,7 @@ from typing import Callable, Iterable
 from rhlf.formation.graph import Schedule
 
 from .bus import TeamBus
+from .bus_keys import server_interest
 from .messages import Message, MessageError, authorised, fix_body
 from .schedule_msg import schedule_to_dict
 from .team_state import DOWN_STATES
@@ -122,6 +123,7 @@ class GroupServer:
         self._last_formation = -1e18
         self._lock = threading.Lock()
         self._send_lock = threading.RLock()   # re-entered when an in-process delivery makes a reply
+        bus.set_interest(server_interest(camera_fixes=bool(self.camera_ids)))
         bus.subscribe("posture", self._on_posture)
         bus.subscribe("status", self._on_status)
         bus.subscribe("clock", self._on_clock)
@@ -324,8 +326,10 @@ class GroupServer:
         with self._lock:
             echo = dict(self._echo)
         state = "waiting" if self.t0 is None else ("stopped" if self.group_stopped is not None else "running")
-        self._send("heartbeat", {"epoch": self.epoch, "state": state, "echo": echo,
-                                 "config_hash": self.config_hash, "code_version": self.code_version})
+        for r in self.schedule.robots:     # one per robot, with its own echo: an agent's share stays one heartbeat
+            self._send("heartbeat", {"target": r, "epoch": self.epoch, "state": state,
+                                     "echo": {r: echo[r]} if r in echo else {},
+                                     "config_hash": self.config_hash, "code_version": self.code_version})
 
     def step(self) -> None:
         """One server period (see the module docstring)."""

@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
 from .bus import TeamBus
+from .bus_keys import kind_of_key
 from .messages import Codec
 
 log = logging.getLogger(__name__)
@@ -109,7 +111,8 @@ def publisher_options(zenoh, kind: str) -> dict[str, Any]:
 
 
 class ZenohBus(TeamBus):
-    """A team-bus endpoint on a Zenoh session (one subscriber on ``{prefix}/**``)."""
+    """A team-bus endpoint on a Zenoh session (one subscriber per key expression of its interest, at first
+    ``{prefix}/**``)."""
 
     def __init__(self, settings: ZenohSettings, prefix: str = "rhlf/team", codec: Codec | None = None) -> None:
         super().__init__(prefix, codec)
@@ -131,8 +134,20 @@ class ZenohBus(TeamBus):
                                   + ("; is the group server running? start it first" if settings.connect else "")
                                   ) from exc
         self._publishers: dict[str, Any] = {}
-        self._sub = self._session.declare_subscriber(f"{self.prefix}/**", self._on_sample)
+        self._subs_lock = threading.Lock()
+        self._zsubs: list[Any] = []
+        self._interest_changed()
         log.info("zenoh team bus %s: listen %s connect %s", self.prefix, list(settings.listen), list(settings.connect))
+
+    def _interest_changed(self) -> None:
+        """One Zenoh subscriber per key expression of :attr:`interest` (the router forwards only what matches);
+        the new ones are declared before the old ones go, so nothing wanted by both is missed."""
+        with self._subs_lock:
+            old = self._zsubs
+            self._zsubs = [self._session.declare_subscriber(f"{self.prefix}/{e}", self._on_sample)
+                           for e in self.interest]
+            for sub in old:
+                sub.undeclare()
 
     def _on_sample(self, sample) -> None:
         try:
@@ -146,7 +161,7 @@ class ZenohBus(TeamBus):
     def _put(self, key: str, data: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            kind = key[len(self.prefix) + 1:].split("/", 1)[0]
+            kind = kind_of_key(key[len(self.prefix) + 1:])
             pub = self._publishers[key] = self._session.declare_publisher(key, **publisher_options(self._zenoh, kind))
         pub.put(data)
 
@@ -160,7 +175,8 @@ class ZenohBus(TeamBus):
             return
         super().close()
         try:
-            self._sub.undeclare()
+            for sub in self._zsubs:
+                sub.undeclare()
             for p in self._publishers.values():
                 p.undeclare()
             self._session.close()
