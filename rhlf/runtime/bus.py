@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -43,6 +44,8 @@ class BusStats:
 
     published: int = 0
     received: int = 0
+    bytes_received: int = 0
+    """Bytes of every message that reached this endpoint (valid or not)."""
     rejected: int = 0
     callback_errors: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
@@ -64,6 +67,8 @@ class TeamBus:
         self._subs: dict[str | None, list[Callback]] = {}
         self._lock = threading.Lock()
         self.closed = False
+        self.opened_s = time.monotonic()
+        """When the endpoint was made (``time.monotonic()``, s): the start of its statistics."""
         self.interest: tuple[str, ...] = EVERYTHING
         """The key expressions (relative to the prefix, :mod:`rhlf.runtime.bus_keys`) this endpoint receives."""
 
@@ -107,6 +112,7 @@ class TeamBus:
 
     def _deliver(self, key: str, data: bytes) -> None:
         if not self.closed:
+            self.stats.bytes_received += len(data)
             self._dispatch(key, self._decoded(key, data))
 
     def _decoded(self, key: str, data: bytes) -> Message | MessageError:
@@ -192,6 +198,7 @@ class InProcessHub:
             codec = (type(b.codec), b.codec.key)
             if codec not in decoded:
                 decoded[codec] = b._decoded(key, data)
+            b.stats.bytes_received += len(data)
             b._dispatch(key, decoded[codec])
 
 

@@ -438,6 +438,9 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             for c in closers:
                 c()
             for b in buses:
+                st = b.stats
+                log.info("team bus: received %d messages (%d bytes, %d rejected) in %.1f s", st.received,
+                         st.bytes_received, st.rejected, time.monotonic() - b.opened_s)
                 b.close()
             if emulator is not None:
                 emulator.close()

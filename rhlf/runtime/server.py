@@ -6,7 +6,8 @@ thread in real time):
 
 * forwards the camera fixes that have arrived (emulated camera, UDP receiver, or anything calling
   :meth:`GroupServer.add_fix`) as ``fix`` messages for the robots' estimators;
-* publishes the formation schedule (at start, then every ``formation_period_s``, so a restarted agent gets it);
+* publishes the formation schedule (at start, at once when it changes, and again every ``formation_period_s``
+  for an agent that joins late; rarely, as the schedule's size grows with the team);
 * once every robot has reported a posture (every estimator initialised by the camera: the paper's "posture
   initialisation"), sends ``start`` with the team time at which schedule time 0 falls;
 * publishes a ``team`` snapshot: every robot's posture and the robots that are lost;
@@ -60,7 +61,7 @@ class GroupServer:
     """The team's server (see the module docstring). ``now`` is the team clock (s)."""
 
     def __init__(self, server_id: str, bus: TeamBus, schedule: Schedule, now: Callable[[], float],
-                 lost_after_s: float = 2.0, formation_period_s: float = 1.0,
+                 lost_after_s: float = 2.0, formation_period_s: float = 5.0,
                  camera_poll: Callable[[float], Iterable[Fix]] | None = None, start_delay_s: float = 0.0,
                  auto_start: bool = True, heartbeat_period_s: float = 0.1, epoch: str | None = None,
                  config_hash: str = "", code_version: str = "", preflight: bool = True,
@@ -121,6 +122,7 @@ class GroupServer:
         self._fix_queue: list[Fix] = []
         self._seq = 0
         self._last_formation = -1e18
+        self._formation_sent: tuple[Schedule, float | None] | None = None
         self._lock = threading.Lock()
         self._send_lock = threading.RLock()   # re-entered when an in-process delivery makes a reply
         bus.set_interest(server_interest(camera_fixes=bool(self.camera_ids)))
@@ -345,7 +347,9 @@ class GroupServer:
                 self.fixes_sent += 1
                 with self._lock:
                     self.marker_seen[f.robot] = mono
-        if now - self._last_formation >= self.formation_period_s - 1e-9:
+        in_force = (self.schedule, self.t0)
+        if self._formation_sent != in_force or now - self._last_formation >= self.formation_period_s - 1e-9:
+            self._formation_sent = in_force
             self._send("formation", {"t0": self.t0 if self.t0 is not None else 0.0,
                                      "schedule": schedule_to_dict(self.schedule)})
             self._last_formation = now
