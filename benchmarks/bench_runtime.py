@@ -3,18 +3,19 @@
 1. Latency, three emulated robots in **real time** (the emulator's own thread, a 100 ms SIP cycle, the clients'
    reader and keeper threads, three agents, the in-process team bus, the group server with the emulated camera,
    all in one Python process as on a single onboard PC): for every cycle of every follower, the wall time from
-   the client handing the SIP to the agent (its SIP listener, called by the reader thread right after parsing)
-   to the command's bytes written to the port (``set_velocity`` returned), through the estimator, the formation
-   geometry, the controller and the gain decision. Reported as p50/p99/max per gain mode. Goal: p99 <= 2 ms.
+   the serial read that returned the SIP's last byte (``RobotState.read_monotonic``) to the command's bytes
+   written to the port (``set_velocity`` returned), through parsing, the hand-over to the agent's control
+   thread, the estimator, the formation geometry, the controller and the gain decision. Reported as
+   p50/p99/max over every such cycle, per gain mode. Goal: p99 <= 2 ms.
    The robots' SIP cycles are spread over the period, as real robots' are (switched on at different times);
    then, as the worst case for one process, aligned (all three SIPs at once, so the agents contend for the GIL).
-   Also in **the lab layout**: the robots on the TCP emulator (``aria-emulator --tcp``, its own process) and
-   one process per role (``rhlf run --role server`` and ``--role agent --robot R1/R2/R3``) over Zenoh on
-   loopback, as on three onboard PCs and a workstation, except that here they share two cores.
+   Also in **the lab layout** (:mod:`lab_layout`): the robots on the TCP emulator (``aria-emulator --tcp``, its
+   own process) and one process per role (``rhlf run --role server`` and ``--role agent --robot R1/R2/R3``)
+   over Zenoh on loopback, as on three onboard PCs and a workstation, except that here they share two cores.
 2. Wall time of the whole demo (A, B, C) in virtual lock-step, with ``--gains paper`` and ``--gains fast``.
    Goal: <= 90 s.
 
-Run: ``python benchmarks/bench_runtime.py [--seconds 30] [--skip-demo]``.
+Run: ``python benchmarks/bench_runtime.py [--seconds 30] [--skip-demo] [--skip-aligned] [--gains constant,paper,fast]``.
 """
 from __future__ import annotations
 
@@ -25,6 +26,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from lab_layout import Robot, run_lab_layout  # noqa: E402
 
 from rhlf.runtime.config import lab_config_from_dict
 from rhlf.runtime.demo import run_demo
@@ -66,88 +70,37 @@ def _line(r: dict) -> str:
 
 def latency_lab_layout(gains: str, seconds: float, out: Path) -> dict:
     """The same figure with one process per robot and the server (see the module docstring)."""
-    import socket
-    import subprocess
-
-    scenario = "switch"
-    poses = {"R1": "0.5,1.5,0", "R2": "0,2.5,-1.5707963", "R3": "0.5,0,1.5707963"}
-    emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0", "--sip-phases", "spread",
-                            "--robot", f"amigo-sh:R1@{poses['R1']}", "--robot", f"p3dx-sh:R2@{poses['R2']}",
-                            "--robot", f"p3dx-sh:R3@{poses['R3']}"], stdout=subprocess.PIPE, text=True)
-    procs = []
-    try:
-        urls = {}
-        while len(urls) < 3:
-            line = emu.stdout.readline()
-            if not line:
-                raise RuntimeError("aria-emulator ended before printing its endpoints")
-            name, url = line.split()[:2]
-            urls[name] = url
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        folder = out / f"lab-{gains}"
-        folder.mkdir(parents=True, exist_ok=True)
-        cfg = folder / "lab.toml"
-        cfg.write_text(f"""
-[team]
-name = "benchlab"
-clock = "real"
-log_dir = "{folder}"
-[scenario]
-file = "{scenario}"
-gains = "{gains}"
-[camera]
-source = "none"
-[bus]
-backend = "zenoh"
-listen = ["tcp/127.0.0.1:{port}"]
-connect = ["tcp/127.0.0.1:{port}"]
-[robots.R1]
-port = "{urls['R1']}"
-profile = "amigo-sh"
-[robots.R2]
-port = "{urls['R2']}"
-[robots.R3]
-port = "{urls['R3']}"
-""")
-        base = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg), "--duration", str(seconds)]
-        roles = {"server": ["--role", "server"], **{r: ["--role", "agent", "--robot", r] for r in ("R1", "R2", "R3")}}
-        for role, args in roles.items():
-            with open(folder / f"{role}.err", "w") as err:
-                procs.append(subprocess.Popen(base + args, stdin=subprocess.DEVNULL, stderr=err))
-        for role, p in zip(roles, procs):
-            try:
-                p.wait(timeout=seconds + 60)
-            except subprocess.TimeoutExpired:
-                tail = "".join((folder / f"{role}.err").read_text().splitlines(keepends=True)[-5:])
-                raise RuntimeError(f"lab layout, {gains}: the {role} process did not end; its last words:\n{tail}")
-        return _stats(gains, [read_run_csv(folder / f"benchlab_{f}.csv")[f] for f in ("R2", "R3")])
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        emu.terminate()
-        emu.wait(10)
+    robots = [Robot("amigo-sh", "R1", (0.5, 1.5, 0.0)), Robot("p3dx-sh", "R2", (0.0, 2.5, -1.5707963)),
+              Robot("p3dx-sh", "R3", (0.5, 0.0, 1.5707963))]
+    run = run_lab_layout("switch", robots, gains, seconds, out / f"lab-{gains}")
+    lat = np.concatenate([run.latency_s[f] for f in ("R2", "R3")]) * 1e3
+    dec = np.concatenate([run.decision_s[f] for f in ("R2", "R3")]) * 1e3
+    return {"gains": gains, "n": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),
+            "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max()),
+            "decision_p50_ms": float(np.percentile(dec, 50)), "decision_p99_ms": float(np.percentile(dec, 99))}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="real-time run length per gain mode (s)")
     ap.add_argument("--skip-demo", action="store_true", help="only the latency")
+    ap.add_argument("--gains", default="constant,paper,fast", help="gain modes, comma-separated")
+    ap.add_argument("--skip-aligned", action="store_true", help="not the aligned-SIP worst case")
     args = ap.parse_args(argv)
+    modes = args.gains.split(",")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        print(f"SIP -> command latency, followers R2 and R3, {args.seconds:g} s real time, three robots in one "
+        print(f"SIP (last byte read) -> command written, followers R2 and R3, {args.seconds:g} s real time, three robots in one "
               "process, SIP cycles spread over the period as real robots' are:")
-        for gains in ("constant", "paper", "fast"):
-            print(_line(latency(gains, args.seconds, out)))
-        print("the same with every robot's SIP at the same instant (the worst case for one process):")
-        for gains in ("paper", "fast"):
-            print(_line(latency(gains, args.seconds, out, "aligned")))
+        for gains in modes:
+            print(_line(latency(gains, args.seconds, out)), flush=True)
+        if not args.skip_aligned:
+            print("the same with every robot's SIP at the same instant (the worst case for one process):")
+            for gains in (m for m in modes if m != "constant"):
+                print(_line(latency(gains, args.seconds, out, "aligned")), flush=True)
         print("the same, lab layout (TCP emulator, server and one agent per robot in their own processes, Zenoh):")
-        for gains in ("constant", "paper", "fast"):
-            print(_line(latency_lab_layout(gains, args.seconds, out)))
+        for gains in modes:
+            print(_line(latency_lab_layout(gains, args.seconds, out)), flush=True)
         if not args.skip_demo:
             for mode in ("paper", "fast"):
                 t0 = time.perf_counter()
