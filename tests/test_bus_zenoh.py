@@ -238,3 +238,50 @@ def test_the_router_forwards_a_follower_only_its_keys():
     finally:
         for b in (r3, r2, r1, server):
             b.close()
+
+
+def test_a_lab_of_two_subnets_through_two_routers():
+    """The server's router on one "subnet", a second router (another subnet's, connected to the first) with an
+    agent and a camera workstation on it, another agent on the server's router: every member hears across the
+    routers what it needs, and only that."""
+    from rhlf.runtime.config import lab_config_from_dict
+    from rhlf.runtime.lab import bus_factory
+    from rhlf.runtime.bus_keys import agent_interest
+    from rhlf.runtime.messages import fix_body
+    from rhlf.runtime.zenoh_bus import ZenohRouter
+
+    a, b = _free_port(), _free_port()
+    cfg = lab_config_from_dict({
+        "team": {"name": "subnets"}, "scenario": {"file": "switch"},
+        "camera": {"source": "vision", "ids": ["ceiling-2"]},
+        "bus": {"backend": "zenoh", "listen": [f"tcp/127.0.0.1:{a}"], "connect": [f"tcp/127.0.0.1:{a}"],
+                "connect_of": {"R3": [f"tcp/127.0.0.1:{b}"], "ceiling-2": [f"tcp/127.0.0.1:{b}"]}},
+        "robots": {"R1": {"port": "socket://127.0.0.1:8101"}, "R2": {"port": "socket://127.0.0.1:8102"},
+                   "R3": {"port": "socket://127.0.0.1:8103"}}})
+    assert cfg.bus.member("R3").connect == (f"tcp/127.0.0.1:{b}",) and cfg.bus.member("R2").connect == (f"tcp/127.0.0.1:{a}",)
+    make = bus_factory(cfg)
+    server = make("server")
+    router = ZenohRouter((f"tcp/127.0.0.1:{b}",), (f"tcp/127.0.0.1:{a}",))
+    r2, r3, camera = make("R2"), make("R3"), make("ceiling-2")
+    members = (r3, r2, camera, server)
+    r2.set_interest(agent_interest("R2", ["R1"]))
+    r3.set_interest(agent_interest("R3", ["R1", "R2"]))
+    heard: dict[str, set] = {"R2": set(), "R3": set()}
+    for name, bus in (("R2", r2), ("R3", r3)):
+        bus.subscribe(None, lambda m, name=name: heard[name].add((m.kind, m.sender, m.body.get("robot", ""))))
+    try:
+        # R3, behind the second router, hears R2's posture from the server's subnet, its own fix from the camera
+        # on its subnet and the server's command; R2 hears the command too, but neither R3's fix nor R2's posture
+        assert _until(r2, lambda seq: r2.publish(Message("posture", "R2", seq, 0.1 * seq, posture_body(
+            "R2", 0.1 * seq, 0.0, 0.0, 0.0, 0.0, 0.0))), lambda: ("posture", "R2", "R2") in heard["R3"])
+        assert _until(camera, lambda seq: camera.publish(Message("fix", "ceiling-2", seq, 1.0, fix_body(
+            "R3", 0.9, 1.0, 2.0, 0.1))), lambda: ("fix", "ceiling-2", "R3") in heard["R3"])
+        assert _until(server, lambda seq: server.publish(Message("command", "server", seq, 1.0, {
+            "target": "*", "action": "stop", "epoch": "e1"})),
+            lambda: all(("command", "server", "") in h for h in heard.values()))
+        assert heard["R2"] == {("command", "server", "")}
+        assert heard["R3"] == {("posture", "R2", "R2"), ("fix", "ceiling-2", "R3"), ("command", "server", "")}
+    finally:
+        for bus in members:
+            bus.close()
+        router.close()

@@ -55,6 +55,8 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
     agent_mode = "client"        # agents are clients of the server (default); or "peer"
     listen = ["tcp/127.0.0.1:7447"]   # endpoints the *server* listens on
     connect = ["tcp/127.0.0.1:7447"]  # endpoints the *agents* connect to
+    connect_of = { R4 = ["tls/10.0.2.1:7447"], "ceiling-2" = ["tls/10.0.2.1:7447"] }   # optional: a member
+                                 # (robot or camera id) on another subnet connects to its subnet's router instead
     tls_root_ca = "..."  tls_certificate = "..."  tls_private_key = "..."
     user = "..."  password = "..."  dictionary_file = "..."   # user/password authentication
     team_key_file = "..."        # optional: sign every message with this shared key
@@ -175,6 +177,15 @@ class BusConfig:
     server: ZenohSettings = field(default_factory=ZenohSettings)
     agent: ZenohSettings = field(default_factory=ZenohSettings)
     team_key: bytes | None = None
+    connect_of: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """Member (robot name or camera id) -> the endpoints it connects to instead of the agents' ``connect``
+    (its own subnet's Zenoh router, ``hardware.md``)."""
+
+    def member(self, name: str) -> ZenohSettings:
+        """The Zenoh settings of member ``name`` (an agent or a camera workstation; not the server)."""
+        if name in self.connect_of:
+            return dataclasses.replace(self.agent, connect=self.connect_of[name])
+        return self.agent
 
 
 @dataclass(frozen=True)
@@ -310,7 +321,7 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
     w = "bus."
     _unknown(d, {"backend", "server_mode", "agent_mode", "listen", "connect", "tls_root_ca", "tls_certificate", "tls_private_key",
                  "tls_client_auth", "user", "password", "dictionary_file", "team_key_file",
-                 "allow_plaintext_network"}, w)
+                 "allow_plaintext_network", "connect_of"}, w)
     backend = _str(d, "backend", w, "inprocess", BUS_BACKENDS)
     listen = _endpoints(d, "listen", w)
     connect = _endpoints(d, "connect", w)
@@ -351,7 +362,21 @@ def _bus(d: Mapping, base: Path) -> BusConfig:
                            connect=(), dictionary_file=dictionary, **common)
     agent = ZenohSettings(mode=_str(d, "agent_mode", w, "client", ("peer", "client")), listen=(),
                           connect=connect or listen, **common)
-    return BusConfig(backend, server, agent, key)
+    return BusConfig(backend, server, agent, key, _connect_of(_table(d, "connect_of", w), tls["tls_root_ca"]))
+
+
+def _connect_of(t: Mapping, root_ca: str | None) -> dict[str, tuple[str, ...]]:
+    w = "bus.connect_of."
+    out = {}
+    for member in t:
+        eps = _endpoints(t, member, w)
+        if not eps:
+            raise ConfigError(f"{w}{member}", "needs at least one endpoint, e.g. [\"tls/10.0.2.1:7447\"]")
+        if any(e.startswith(("tls/", "quic/")) for e in eps) and not root_ca:
+            raise ConfigError(f"{w}{member}", "a tls/ or quic/ endpoint needs bus.tls_root_ca to check the router's "
+                                              "certificate")
+        out[member] = eps
+    return out
 
 
 def _camera(d: Mapping, base: Path) -> CameraConfig:
@@ -575,6 +600,10 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
     if camera.source == "emulated" and not all(r.emulated for r in robots.values()):
         raise ConfigError("camera.source", "the emulated camera sees only emulated robots; use udp with real ones")
     bus = _bus(_table(d, "bus", ""), base)
+    for member in bus.connect_of:
+        if member not in robots and member not in camera.ids:
+            raise ConfigError(f"bus.connect_of.{member}", "not a robot or a camera id (camera.ids) of this "
+                                                          "configuration")
     emu = _table(d, "emulator", "")
     _unknown(emu, {"seed", "faults", "sip_phases"}, "emulator.")
     from aria_link.emulator.firmware import SIP_PHASES

@@ -105,7 +105,7 @@ def bus_factory(cfg: LabConfig, hub: InProcessHub | None = None):
         hub = hub or InProcessHub()
         return lambda name: InProcessBus(hub, cfg.prefix, codec)
     from .zenoh_bus import ZenohBus
-    return lambda name: ZenohBus(cfg.bus.server if name == cfg.server_id else cfg.bus.agent, cfg.prefix, codec)
+    return lambda name: ZenohBus(cfg.bus.server if name == cfg.server_id else cfg.bus.member(name), cfg.prefix, codec)
 
 
 #: The log folder of a run that names none (neither ``--out`` nor ``team.log_dir``), under the current directory.

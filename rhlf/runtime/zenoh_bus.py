@@ -110,6 +110,39 @@ def publisher_options(zenoh, kind: str) -> dict[str, Any]:
             "congestion_control": getattr(zenoh.CongestionControl, congestion)}
 
 
+def _open_session(zenoh, settings: ZenohSettings):
+    cfg = zenoh.Config()
+    for key, value in settings.zenoh_config_items():
+        cfg.insert_json5(key, json.dumps(value))
+    try:
+        return zenoh.open(cfg)
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no endpoint could be opened or reached
+        raise ConnectionError(f"team bus: cannot open the Zenoh session (listen {', '.join(settings.listen) or '-'}"
+                              f", connect {', '.join(settings.connect) or '-'}): {' '.join(str(exc).split())}"
+                              + ("; is the group server running? start it first" if settings.connect else "")
+                              ) from exc
+
+
+class ZenohRouter:
+    """A Zenoh router and nothing else: a subnet's router that its agents and camera workstations connect to,
+    itself connected to the group server's (``hardware.md``: a lab with several subnets). The ``zenohd``
+    program does the same job as a service; this one is for tests and for a machine with only Python."""
+
+    def __init__(self, listen: tuple[str, ...], connect: tuple[str, ...] = (), **security: Any) -> None:
+        import zenoh
+        self.settings = ZenohSettings(mode="router", listen=listen, connect=connect, **security)
+        self._session = _open_session(zenoh, self.settings)
+
+    def close(self) -> None:
+        self._session.close()
+
+    def __enter__(self) -> "ZenohRouter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 class ZenohBus(TeamBus):
     """A team-bus endpoint on a Zenoh session (one subscriber per key expression of its interest, at first
     ``{prefix}/**``)."""
@@ -121,18 +154,9 @@ class ZenohBus(TeamBus):
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise RuntimeError("the Zenoh team bus needs the 'team' extra: pip install 'aria-link-rhlf[team]' "
                                "(or pip install eclipse-zenoh)") from exc
-        cfg = zenoh.Config()
-        for key, value in settings.zenoh_config_items():
-            cfg.insert_json5(key, json.dumps(value))
         self.settings = settings
         self._zenoh = zenoh
-        try:
-            self._session = zenoh.open(cfg)
-        except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no endpoint could be opened or reached
-            raise ConnectionError(f"team bus: cannot open the Zenoh session (listen {', '.join(settings.listen) or '-'}"
-                                  f", connect {', '.join(settings.connect) or '-'}): {' '.join(str(exc).split())}"
-                                  + ("; is the group server running? start it first" if settings.connect else "")
-                                  ) from exc
+        self._session = _open_session(zenoh, settings)
         self._publishers: dict[str, Any] = {}
         self._subs_lock = threading.Lock()
         self._zsubs: list[Any] = []
