@@ -76,9 +76,9 @@ def test_plan_message_roundtrip_and_validation():
     assert msg.body["v"][0] == 0.1235 and msg.body["known"] is True and len(msg.body["w"]) == 20
     assert authorised(msg, "server") is None
     assert "sent by 'R3'" in authorised(Message("plan", "R3", 1, 0.0, body), "server")
-    for bad, why in (({**body, "w": [0.0] * 19}, "differ in length"), ({**body, "dt": 0.0}, "'dt' must be > 0"),
+    for bad, why in (({**body, "w": [0.0] * 19}, "differ in length"), ({**body, "dt": 0.0}, r"^plan message: body\.dt: must be > 0"),
                      ({**body, "v": []}, "list of 1-"), ({**body, "v": [0.1] * (MAX_PLAN_STEPS + 1)}, "list of 1-"),
-                     ({**body, "known": "yes"}, "'known'")):
+                     ({**body, "known": "yes"}, "body.known: must be true or false")):
         with pytest.raises(MessageError, match=why):
             codec.decode(codec.encode(Message("plan", "R2", 8, 12.3, bad)))
     view = TeamView(0.5)

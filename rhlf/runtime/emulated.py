@@ -38,6 +38,7 @@ from rhlf.formation.scenario import Scenario
 from .agent import AgentSettings, RobotAgent, make_core
 from .assembly import camera_poll, emulated_camera, emulated_robots
 from .bus import InProcessBus, InProcessHub, TeamBus
+from .bus_keys import EVERYTHING
 from .calibration_store import CalibrationSettings
 from .limits import robot_limits
 from .runlog import RunLog
@@ -175,13 +176,15 @@ class EmulatedTeam:
     # ------------------------------------------------------------------ set-up
     def _new_server(self, epoch: str | None = None) -> GroupServer:
         bus = self._new_bus(self.server_id)
-        if self.recording is not None:
+        server = GroupServer(self.server_id, bus, self.scenario.schedule, self.clock.now,
+                             lost_after_s=self.settings.lost_after_s,
+                             camera_poll=camera_poll(self.camera) if self.vision is None else None,
+                             start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
+                             camera_ids=self.vision.ids if self.vision is not None else ())
+        if self.recording is not None:      # the recording keeps every message of the team, the server's own too
+            bus.set_interest(EVERYTHING)
             bus.subscribe(None, self.recording.on_bus)
-        return GroupServer(self.server_id, bus, self.scenario.schedule, self.clock.now,
-                           lost_after_s=self.settings.lost_after_s,
-                           camera_poll=camera_poll(self.camera) if self.vision is None else None,
-                           start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
-                           camera_ids=self.vision.ids if self.vision is not None else ())
+        return server
 
     def kill_server(self) -> None:
         """Fault: the group server dies (as by SIGKILL): no more heartbeats, fixes or commands."""

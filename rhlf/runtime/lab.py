@@ -49,6 +49,7 @@ from rhlf.formation.leader import LeaderProgram
 from .agent import AgentSettings, RobotAgent, make_core
 from .assembly import camera_poll, emulated_camera, emulated_robots
 from .bus import InProcessBus, InProcessHub, TeamBus
+from .bus_keys import EVERYTHING
 from .config import LabConfig
 from .demo import write_summary
 from .emulated import CameraSettings, EmulatedTeam, TeamSettings
@@ -356,13 +357,14 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             emulator = _start_emulator(cfg, [n for n in names if cfg.robots[n].emulated], clock)
         if role in ("all", "server"):
             buses.append(make_bus(cfg.server_id))
-            if recording is not None:
-                buses[-1].subscribe(None, recording.on_bus)
             server = GroupServer(cfg.server_id, buses[-1], cfg.scenario.schedule, clock.now,
                                  lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt,
                                  heartbeat_period_s=cfg.heartbeat_period_s, config_hash=cfg.config_hash,
                                  code_version=code_version(), camera_required=cfg.camera.source != "none",
                                  camera_ids=cfg.camera.ids, camera_check=_camera_check(cfg))
+            if recording is not None:       # the recording keeps every message of the team, the server's own too
+                buses[-1].set_interest(EVERYTHING)
+                buses[-1].subscribe(None, recording.on_bus)
             truth = None
             if emulator is not None:
                 port_to_name = {cfg.robots[n].port[len("emu://"):]: n for n in names if cfg.robots[n].emulated}

@@ -251,20 +251,21 @@ def _check_team(b: Mapping, where: str) -> None:
 def _check_plan(b: Mapping, where: str) -> None:
     _ident(b, "robot", where)
     _num(b, "t0", where)
-    if not _num(b, "dt", where) > 0:
-        raise MessageError(f"{where}: field 'dt' must be > 0")
+    dt = _num(b, "dt", where)
+    if not dt > 0:
+        raise FieldError(join(where, "dt"), f"must be > 0, got {dt!r}")
     n = None
     for k in ("v", "w"):
         seq = b.get(k)
         if not isinstance(seq, list) or not 1 <= len(seq) <= MAX_PLAN_STEPS:
-            raise MessageError(f"{where}: field {k!r} must be a list of 1-{MAX_PLAN_STEPS} numbers")
+            raise FieldError(join(where, k), f"must be a list of 1-{MAX_PLAN_STEPS} numbers")
         if n is not None and len(seq) != n:
-            raise MessageError(f"{where}: fields 'v' and 'w' differ in length ({n}, {len(seq)})")
+            raise FieldError(join(where, k), f"'v' and 'w' differ in length ({n}, {len(seq)})")
         n = len(seq)
-        for i in range(n):
-            _num({"c": seq[i]}, "c", f"{where} {k}[{i}]")
-    if not isinstance(b.get("known", True), bool):
-        raise MessageError(f"{where}: field 'known' must be true or false")
+        for i, x in enumerate(seq):
+            fields.number(x, join(join(where, k), i))
+    if "known" in b:
+        fields.boolean(b["known"], join(where, "known"))
 
 
 _CHECKS = {"plan": _check_plan, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
