@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 
 import numpy as np
 import pytest
@@ -316,3 +317,53 @@ def test_without_the_record_extra_a_demo_runs_and_says_so_once(tmp_path, monkeyp
     r = run_experiment(paper_experiments()[0], tmp_path, duration_s=1.0, plots=False)
     assert r.recording == tmp_path / "A_switch_constant.mcap" and r.recording.is_file()
     assert "recordings: A_switch_constant.mcap" in format_report([r], tmp_path, 1.0)
+
+
+def test_collect_fetches_from_the_configs_hosts_with_scp(run, tmp_path, monkeypatch):
+    import os
+    import stat
+    from rhlf.recording.merge import Source, fetch, parse_source, sources_from_config
+    from rhlf.recording.reader import RecordingError
+    from rhlf.runtime.config import lab_config_from_dict
+    out, *_ = run
+    calls = tmp_path / "calls"
+    fake = tmp_path / "bin" / "scp"          # stands in for OpenSSH's scp: copies HOST:PATH from this machine
+    fake.parent.mkdir()
+    fake.write_text(f"""#!{sys.executable}
+import shutil, sys
+args = sys.argv[1:]
+open({str(calls)!r}, "a").write(" ".join(args) + "\\n")
+host, path = args[-2].split(":", 1)
+if host == "down":
+    sys.stderr.write("ssh: connect to host down port 22: No route to host\\n")
+    sys.exit(1)
+shutil.copy(path, args[-1])
+""")
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("PATH", f"{fake.parent}{os.pathsep}{os.environ['PATH']}")
+    cfg = lab_config_from_dict({"team": {"name": "lab"}, "scenario": {"file": "switch", "gains": "constant"},
+                                "camera": {"source": "none"},
+                                "robots": {"R1": {"port": "/dev/ttyUSB0"},
+                                           "R2": {"port": "/dev/ttyUSB0", "host": "robot2"},
+                                           "R3": {"port": "/dev/ttyUSB1", "host": "localhost"}}})
+    srcs = sources_from_config(cfg, "logs")
+    assert [str(s) for s in srcs] == ["logs/lab_server.mcap", "logs/lab_R1.mcap", "robot2:logs/lab_R2.mcap",
+                                      "logs/lab_R3.mcap"]
+    assert parse_source("user@r2-pc:rhlf-run/lab_R2.mcap") == Source("rhlf-run/lab_R2.mcap", "user@r2-pc")
+    assert parse_source(str(out / "run.mcap")) == Source(str(out / "run.mcap"))
+    got = fetch([Source(str(out / "run.mcap"), "robot2")], tmp_path / "fetched")
+    assert got[0].read_bytes() == (out / "run.mcap").read_bytes()
+    assert "BatchMode=yes" in calls.read_text() and f"robot2:{out / 'run.mcap'}" in calls.read_text()
+    with pytest.raises(RecordingError, match="down:x.mcap: scp failed: ssh: connect to host down"):
+        fetch([Source("x.mcap", "down")], tmp_path / "fetched")
+
+
+def test_demo_ros2_option_records_the_ros2_channels(tmp_path, monkeypatch, capsys):
+    from aria_tools.rhlf_cli import main
+    from rhlf.runtime import recorder
+    monkeypatch.setattr(recorder, "options", recorder.RecordingOptions())
+    assert main(["demo", "--only", "A", "--duration", "2", "--ros2", "--no-plots", "--quiet",
+                 "--out", str(tmp_path)]) == 0
+    assert "recordings: A_switch_constant.mcap" in capsys.readouterr().out
+    counts = reader.topics(tmp_path / "A_switch_constant.mcap")
+    assert counts["/ros/R2/cmd_vel"] == counts["/R2/control"] and counts["/ros/R3/odom"] == counts["/R3/estimate"]

@@ -7,11 +7,13 @@ import sys
 import time
 from signal import Signals
 
+from rhlf.runtime import recorder
 from rhlf.runtime.demo import format_report, paper_experiments, run_demo, scenario_experiment
 from rhlf.runtime.signals import exit_status, signal_of, stop_signals
 
 from .common import output_folder, seconds
 from .exits import UsageError
+from .rhlf_recording import require_record_extra
 
 
 def register(subparsers) -> None:
@@ -39,6 +41,9 @@ def register(subparsers) -> None:
     p.add_argument("--scenario", default=None, metavar="FILE",
                    help="run this scenario file (any number of robots, its profiles and walls) with --gains instead "
                         "of the paper's experiments")
+    p.add_argument("--ros2", action="store_true",
+                   help="the recording also carries ROS 2 encodings (nav_msgs/Odometry, geometry_msgs/Twist, "
+                        "sensor_msgs/Range) for ros2 bag and PlotJuggler (docs/recording.md)")
     p.add_argument("--no-plots", action="store_true", help="do not draw figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("-v", "--verbose", action="store_true", help="log what the agents and the server do")
@@ -49,6 +54,9 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``rhlf demo``."""
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    if args.ros2:
+        require_record_extra()
+        recorder.options.ros2 = True
     keys = "".join(k for k in args.only.upper() if k in "ABC")
     if not keys:
         raise UsageError(f"--only {args.only!r}: give some of A, B, C")

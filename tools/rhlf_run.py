@@ -6,8 +6,9 @@ import logging
 import sys
 from signal import Signals
 
-from rhlf.runtime.config import ConfigError, load_lab_config
 from rhlf.recording import recording_available
+from rhlf.runtime import recorder
+from rhlf.runtime.config import ConfigError, load_lab_config
 from rhlf.runtime.lab import ROLES, log_folder, recording_name, run_lab
 from rhlf.runtime.outbox import logging_without_blocking
 from rhlf.runtime.plots import plotting_available
@@ -15,6 +16,7 @@ from rhlf.runtime.signals import exit_status, signal_of
 
 from .common import output_folder, seconds
 from .exits import EXIT_USAGE, RuntimeFailure, fail
+from .rhlf_recording import require_record_extra
 
 
 def register(subparsers) -> None:
@@ -32,6 +34,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="log folder (default: team.log_dir, else ./rhlf-run); the run says where it writes")
     p.add_argument("--duration", type=seconds, default=None, metavar="S", help="schedule time to run (s)")
+    p.add_argument("--ros2", action="store_true",
+                   help="the recording also carries ROS 2 encodings (nav_msgs/Odometry, geometry_msgs/Twist, "
+                        "sensor_msgs/Range) for ros2 bag and PlotJuggler (docs/recording.md)")
     p.add_argument("--check", action="store_true", help="only validate the configuration and print a summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log what the agents and the server do")
     p.set_defaults(func=run)
@@ -42,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     stalled terminal)."""
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    if args.ros2:
+        require_record_extra()
+        recorder.options.ros2 = True
     with logging_without_blocking(handler, logging.INFO if args.verbose else logging.WARNING):
         return _run(args)
 

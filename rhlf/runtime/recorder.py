@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Mapping
 
@@ -22,9 +23,23 @@ log = logging.getLogger(__name__)
 _hinted = False
 
 
-def open_recording(path: str | Path, metadata: Mapping[str, object], now=lambda: 0.0, ros2: bool = False):
+@dataclass
+class RecordingOptions:
+    """This process's recording options (a process runs one run; ``rhlf run --ros2`` and ``rhlf demo --ros2``
+    set them)."""
+
+    ros2: bool = False
+    """Also the ROS 2 channels (``nav_msgs/Odometry``, ``geometry_msgs/Twist``, ``sensor_msgs/Range``)."""
+
+
+#: The options every recording this process opens takes.
+options = RecordingOptions()
+
+
+def open_recording(path: str | Path, metadata: Mapping[str, object], now=lambda: 0.0, ros2: bool | None = None):
     """A :class:`rhlf.recording.tap.RunRecording` writing ``path`` with the ``run`` metadata record, or None
-    (logged once) when the ``record`` extra is not installed. ``now``: team time (s)."""
+    (logged once) when the ``record`` extra is not installed. ``now``: team time (s); ``ros2``: also the ROS 2
+    channels (default: :data:`options`)."""
     global _hinted
     if not recording_available():
         if not _hinted:
@@ -32,7 +47,7 @@ def open_recording(path: str | Path, metadata: Mapping[str, object], now=lambda:
             log.warning("no MCAP recording: %s", RECORD_HINT)
         return None
     from rhlf.recording.tap import RunRecording
-    return RunRecording(path, now, ros2, {"run": metadata})
+    return RunRecording(path, now, options.ros2 if ros2 is None else ros2, {"run": metadata})
 
 
 @contextmanager
@@ -70,4 +85,4 @@ def lab_metadata(cfg, process: str) -> dict[str, object]:
                         leader=cfg.leader_source, extra={"team": cfg.name})
 
 
-__all__ = ["closing_recording", "lab_metadata", "open_recording", "run_metadata"]
+__all__ = ["RecordingOptions", "closing_recording", "lab_metadata", "open_recording", "options", "run_metadata"]
