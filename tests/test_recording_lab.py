@@ -29,7 +29,7 @@ from rhlf.recording import reader  # noqa: E402
 
 pytestmark = [pytest.mark.realtime, pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")]
 
-DURATION_S = 6.0
+DURATION_S = 12.0         # the server repeats the formation every 5 s: twice while the viewer watches
 SCENARIO = """
 name = "line"
 dt = 0.1
@@ -209,9 +209,9 @@ def lab_run(tmp_path_factory):
 
 def test_a_websocket_client_of_rhlf_view_receives_every_channel_while_the_run_goes_on(lab_run):
     lab, live, running, codes, decoded_ok = lab_run
-    assert running, "the channels arrived while the agents were still running"
     missing = LIVE - set(live)
     assert not missing, f"channels not received live: {sorted(missing)}"
+    assert running, "the channels arrived while the agents were still running"
     assert decoded_ok
     assert live["/R2/pose"] >= 5
 
