@@ -67,6 +67,8 @@ RULES = [
     ("rhlf/schema", ["rhlf.control", "rhlf.formation", "rhlf.estimation", "rhlf.sim", "rhlf.vision", "rhlf.runtime",
                      "socket", "threading"],
      "the field readers sit below every reader of outside data (config, bus, camera messages): pure checks"),
+    ("rhlf/avoidance", ["rhlf.formation", "rhlf.sim", "rhlf.estimation", "rhlf.runtime"],
+     "obstacle avoidance is math on the robot's own echoes and its teammates' positions"),
     ("rhlf/vision", ["aria_link", "rhlf.runtime", "aria_tools", "socket"],
      "the camera workstation's library knows images and the floor: no robot link, no team runtime, no network"),
     ("rhlf/recording", ["aria_link.client", "aria_link.emulator", "aria_link.protocol", "serial"],
