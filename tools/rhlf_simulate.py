@@ -7,6 +7,7 @@ import json
 from rhlf.control.gains import GAIN_MODES
 from rhlf.control.geometry import BearingFrame
 from rhlf.formation.scenario import builtin_names, load_scenario
+from rhlf.runtime.bodies import scenario_bodies
 from rhlf.sim.metrics import settle_text
 from rhlf.sim.simulator import simulate
 
@@ -21,7 +22,9 @@ def register(subparsers) -> None:
                               description="Simulate a scenario (built-in name or TOML path) and print per follower "
                                           "and phase the settling times of |e_y| < 0.02 m and |e| < 0.05 (s after "
                                           "the phase's start; or never, not settled (run ended), not reached), "
-                                          "the integral of |e|^2, the gain ranges and the gain decision time.")
+                                          "the integral of |e|^2, the gain ranges and the gain decision time. A "
+                                          "scenario with walls runs every robot under its safety layer from its "
+                                          "own sonar and adds contacts, formation switches and clearances.")
     p.add_argument("scenario", help=f"built-in ({', '.join(builtin_names())}) or a .toml file")
     p.add_argument("--gains", choices=GAIN_MODES, default="fast",
                    help="gain mode (default: fast, this project's design; rhlf demo defaults to paper because it "
@@ -52,10 +55,26 @@ def format_table(doc: dict) -> str:
         for ph in f["phases"]:
             lines.append(f"   {ph['name']:<12} [{ph['t0']:g}, {ph['t1']:g}) s   |e_y|<0.02: {settle_text(ph, 't_ey')}"
                          f"   |e|<0.05: {settle_text(ph, 't_e')}")
+    if "world" in doc:
+        lines += world_lines(doc["world"])
     dt = doc["decision_time_s"]
     if dt["median"] is not None:
         lines.append(f"gain decision time: median {dt['median'] * 1e3:.3f} ms, max {dt['max'] * 1e3:.3f} ms")
     return "\n".join(lines)
+
+
+def world_lines(w: dict) -> list[str]:
+    """The walls' part of the table: contacts, formation switches, clearances and the safety layer's work."""
+    contacts = ", ".join(f"{a}-{b} at {t:g} s" for t, a, b in w["contacts"]) or "none"
+    switches = ", ".join(f"{name} at {t:g} s" for t, name in w["switches"]) or "none"
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"   # noqa: E731
+    lines = [f"contacts: {contacts}", f"switches from the robots' room reports: {switches}",
+             "per robot: least clearance to anything (m); least gap ahead beyond the stop distance to a wall (m) "
+             "and to a teammate (m); safety-layer episodes"]
+    for r, c in w["clearance_m"].items():
+        lines.append(f"   {r}: {fmt(c)}; {fmt(w['stop_margin_m'][r])}, {fmt(w['teammate_stop_margin_m'][r])}; "
+                     f"{len(w['avoidance'][r])}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--teleop needs --plans (it says what the leader's plan holds)")
     if args.record:
         require_record_extra()
-    result = simulate(scenario, args.gains, args.bearing, args.duration, plans=args.plans, teleop=args.teleop)
+    bodies = scenario_bodies(scenario) if scenario.walls or scenario.narrow else None
+    result = simulate(scenario, args.gains, args.bearing, args.duration, plans=args.plans, teleop=args.teleop,
+                      bodies=bodies)
     doc = result.document()
     doc["plans"] = ("current command" if args.teleop else "program") if args.plans else "none"
     if args.record:

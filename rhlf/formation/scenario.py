@@ -21,6 +21,7 @@ else:  # pragma: no cover
 from rhlf.formation.graph import Formation, FormationError, Schedule, ScheduleEntry, formation_from_dict
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.formation.leader import LeaderProgram
+from rhlf.formation.narrow import NarrowSwitch
 
 
 @dataclass(frozen=True)
@@ -34,19 +35,6 @@ class Phase:
 
 #: A wall of the scenario's world: a segment (x0, y0, x1, y1), world frame, m.
 Wall = tuple[float, float, float, float]
-
-
-@dataclass(frozen=True)
-class NarrowSwitch:
-    """The group server's switch to a column where the formation cannot keep its shape (see
-    :mod:`rhlf.formation.narrow`): the column formation's name, how long (s) a report of a passage too narrow
-    must hold before the team switches (``enter_s``), how long every robot must report room enough before it
-    switches back (``leave_s``), and the smooth transition of each switch (s)."""
-
-    formation: str
-    enter_s: float = 0.5
-    leave_s: float = 5.0
-    transition_s: float = 6.0
 
 
 @dataclass(frozen=True)
@@ -126,16 +114,17 @@ def _narrow_from_dict(d: Mapping, formations: Mapping[str, Formation]) -> Narrow
     n = d.get("narrow")
     if n is None:
         return None
-    unknown = set(n) - {"formation", "enter_s", "leave_s", "transition_s"}
+    keys = ("enter_s", "leave_s", "transition_s", "back_transition_s", "clearance_m", "hysteresis_m")
+    unknown = set(n) - {"formation", *keys}
     if unknown:
         raise FormationError(f"narrow: unknown keys {sorted(unknown)}")
     name = str(n.get("formation", ""))
     if name not in formations:
         raise FormationError(f"narrow.formation must name one of the formations {sorted(formations)}, got {name!r}")
-    sw = NarrowSwitch(name, float(n.get("enter_s", 0.5)), float(n.get("leave_s", 5.0)),
-                      float(n.get("transition_s", 6.0)))
-    if min(sw.enter_s, sw.leave_s, sw.transition_s) < 0.0:
-        raise FormationError(f"narrow: enter_s, leave_s and transition_s must be >= 0 s, got {dict(n)}")
+    given = {k: float(n[k]) for k in keys if k in n}
+    sw = NarrowSwitch(name, **given)
+    if min(given.values(), default=0.0) < 0.0:
+        raise FormationError(f"narrow: times and widths must be >= 0, got {dict(n)}")
     return sw
 
 
