@@ -8,7 +8,7 @@ import time
 from signal import Signals
 
 from rhlf.runtime import recorder
-from rhlf.runtime.demo import format_report, paper_experiments, run_demo, scenario_experiment
+from rhlf.runtime.demo import VALLEY, format_report, paper_experiments, run_demo, scenario_experiment
 from rhlf.runtime.signals import exit_status, signal_of, stop_signals
 
 from .common import output_folder, seconds
@@ -31,7 +31,9 @@ def register(subparsers) -> None:
                         "or 'fast' (this project's design, rhlf simulate's default); the demo reproduces the paper, "
                         "so it defaults to the paper's")
     p.add_argument("--out", default="rhlf-demo", metavar="DIR", help="output folder (default: ./rhlf-demo)")
-    p.add_argument("--only", default="ABC", metavar="KEYS", help="run only these experiments, e.g. --only AC")
+    p.add_argument("--only", default="ABC", metavar="KEYS",
+                   help="run only these experiments, e.g. --only AC (default ABC); D, six robots through a valley "
+                        "with walls, sonar and obstacle avoidance, runs only when named: --only ABCD or --only D")
     p.add_argument("--duration", type=seconds, default=None, metavar="S",
                    help="shorten every run to S seconds of schedule time (default: the scenarios' own)")
     p.add_argument("--camera", choices=("emulated", "vision"), default="emulated",
@@ -57,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
     if args.ros2:
         require_record_extra()
         recorder.options.ros2 = True
-    keys = "".join(k for k in args.only.upper() if k in "ABC")
+    keys = "".join(k for k in args.only.upper() if k in "ABCD")
     if not keys:
-        raise UsageError(f"--only {args.only!r}: give some of A, B, C")
+        raise UsageError(f"--only {args.only!r}: give some of A, B, C, D")
     if args.camera == "vision":
         try:
             import cv2  # noqa: F401
@@ -72,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         except FileNotFoundError as exc:
             raise UsageError(f"--scenario: {exc}") from None
     out = output_folder(args.out, "--out")
-    chosen = experiments or [e for e in paper_experiments(args.gains) if e.key in keys]
+    chosen = experiments or [e for e in paper_experiments(args.gains) + [VALLEY] if e.key in keys]
     names = ", ".join(f"{e.key} ({e.scenario}, {e.gains})" for e in chosen)
     print(f"rhlf demo: experiments {names}, {args.camera} camera; output in {out}", file=sys.stderr)
     t0 = time.perf_counter()

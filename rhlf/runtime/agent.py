@@ -71,6 +71,7 @@ from .bus import TeamBus
 from .bus_keys import agent_interest, leaders_over
 from .calibration_store import CalibrationSession, CalibrationSettings, CalibrationStoreError
 from .cores import Decision, FollowerCore, LeaderCore
+from .guard import AgentGuard
 from .limits import describe, limits_body, limits_from_body
 from .liveness import ClockOffset, ServerWatch
 from .messages import Message, MessageError, authorised, fix_args, plan_body, posture_body
@@ -136,6 +137,9 @@ class AgentSettings:
     """During the run, a battery under the CONFIG's low-battery level this long (s) stops the team."""
     report_period_s: float = 1.0
     """Status and preflight messages are repeated this often (s) besides on every change."""
+    avoidance: bool = False
+    """Run the safety layer on the robot's sonar (:mod:`rhlf.runtime.guard`): commands scaled by the time to
+    collision, a stop at the stop distance, a deflection; the postures then carry the robot's room report."""
     machine: str = field(default_factory=socket.gethostname)
 
 
@@ -221,6 +225,7 @@ class RobotAgent:
         """Cycles run on the prediction because a SIP was lost."""
         self._closed = False
         self.error: BaseException | None = None
+        self.guard = AgentGuard(name, robot.profile, core.limits, self._event) if self.settings.avoidance else None
         self._listen_to_leaders()
         bus.subscribe("posture", self._on_posture)
         bus.subscribe("plan", self._on_plan)
@@ -296,9 +301,13 @@ class RobotAgent:
     def _listen_to_leaders(self) -> None:
         """Receive from the bus what is addressed to this robot, the server's team-wide messages and the
         postures, states and plans of every leader this robot follows anywhere in its schedule (so a formation
-        switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`)."""
+        switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`); with the safety layer,
+        every robot's postures too."""
         leaders = leaders_over(self.core.schedule, self.name) if isinstance(self.core, FollowerCore) else ()
-        self._direct_bus.set_interest(agent_interest(self.name, leaders))
+        interest = agent_interest(self.name, leaders)
+        if self.guard is not None:     # its safety layer tells teammates' echoes by every robot's posture
+            interest += ("robot/*/posture",)
+        self._direct_bus.set_interest(interest)
 
     # ------------------------------------------------------------------ the group server
     def team_now(self) -> float:
@@ -535,8 +544,12 @@ class RobotAgent:
                 self._pause(d.reason, "holding")
         else:
             d = self.core.decide(t_team, sip.v, sip.w, self._mono())
+        v, w = d.v, d.w
+        if self.guard is not None and own is not None and (v or w):
+            goal = (d.row["x_d"], d.row["y_d"]) if "x_d" in d.row else None
+            v, w = self.guard.adjust(t_team, own, getattr(sip, "sonar", None), v, w, self.team, goal)
         if self.robot.link_state is LinkState.CONNECTED:
-            self._send(d.v, d.w)
+            self._send(v, w)
         latency = time.monotonic() - t_read
         self.latencies_s.append(latency)
         if own is not None:        # after the command: the team's news must not delay this robot's command
@@ -573,6 +586,8 @@ class RobotAgent:
         std = est.std
         body = posture_body(self.name, t, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w,
                             "waiting" if state == "starting" else state, std, self._limits_body)
+        if self.guard is not None:
+            body["room"] = self.guard.room()
         try:
             self.bus.publish(Message("posture", self.name, self._seq, t, body))
         except MessageError as exc:
@@ -750,6 +765,8 @@ class RobotAgent:
         self._closed = True
         try:
             self.core.stop(reason)
+            if self.guard is not None:
+                self.guard.close()
             self.state, self.reason = "exited", reason
             self._seq += 1
             self.bus.publish(Message("status", self.name, self._seq, self.team_now(),

@@ -6,6 +6,7 @@ Experiments (Section 3.2 initial poses; scenarios ``switch`` and ``backwards`` o
 A     switch       collateral -> sequential formation, constant gains k_x = 0.1, k_θ = 0.3 (Figs. 9-11)
 B     switch       the same with receding-horizon gains (Figs. 12-14)
 C     backwards    the formation driving backwards with receding-horizon gains (Figs. 15-18)
+D     valley       six robots through a valley (Fig. 1): triangle -> column -> triangle, ``fast`` gains; opt-in
 ====  ===========  ======================================================================================
 
 "Receding-horizon gains" is the ``paper`` mode (Section 2.4 as printed) unless ``rh_mode="fast"``.
@@ -57,6 +58,10 @@ def scenario_experiment(path: str | Path, gains: str = "paper") -> Experiment:
     """A scenario file (any number of robots) as the demo's one experiment, key ``S``."""
     scenario = load_scenario(path)
     return Experiment("S", str(path), gains, f"S: {scenario.name} ({len(scenario.robots)} robots), {gains} gains")
+
+
+#: Experiment D (opt-in: ``rhlf demo --only D``): the paper's Fig. 1, six robots through the ``valley``.
+VALLEY = Experiment("D", "valley", "fast", "D: six robots through a valley, triangle -> column -> triangle (fast)")
 
 
 def paper_experiments(rh_mode: str = "paper") -> list[Experiment]:
@@ -141,6 +146,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
 
         outcome = team.run(duration_s, report)
         lost_sips = dict(team.lost_sips)
+        world = world_document(team)
     wall = time.perf_counter() - wall0
     tracks = read_run_csv(csv_path)
     bearing = (s.bearing or scenario.bearing).value
@@ -148,11 +154,26 @@ def run_experiment(exp: Experiment, out_dir: str | Path, duration_s: float | Non
         "experiment": exp.key, "title": exp.title, "wall_time_s": wall, "t_end": outcome.t_end,
         "interrupted": outcome.interrupted, "lost": outcome.lost,
         "events": [[round(t, 3), r, text] for t, r, text in outcome.events], "lost_sips": lost_sips,
-        "log": csv_path.name})
+        "log": csv_path.name, **world})
     figures: list[Path] = []
     if plots and plotting_available():
         figures = plot_run(scenario, tracks, out, exp.stem, exp.title, s.bearing or scenario.bearing)
     return ExperimentResult(exp, doc, csv_path, figures, wall, recording.path if recording is not None else None)
+
+
+def world_document(team: EmulatedTeam) -> dict:
+    """The run's contacts ([t s, robot, other robot or "wall"], emulator time), the team's narrow-passage switches
+    ([schedule time s, formation]) and each robot's safety-layer episodes (their log lines)."""
+    doc: dict = {"contacts": [[round(c.t, 3), c.robot, c.other] for c in team.emulator.world.contact_log]}
+    narrow = team.server.narrow
+    if narrow is not None:
+        doc["switches"] = [[round(t, 2), name] for t, name in narrow.switches]
+    guarded = {n: a for n, a in team.agents.items() if a.guard is not None}
+    if guarded:
+        for a in guarded.values():
+            a.guard.close()
+        doc["avoidance"] = {n: [e.describe() for e in a.guard.layer.episodes] for n, a in guarded.items()}
+    return doc
 
 
 def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | None = None,
@@ -170,7 +191,8 @@ def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | No
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(stream)
     results: list[ExperimentResult] = []
-    chosen = experiments if experiments is not None else [e for e in paper_experiments(rh_mode) if e.key in keys]
+    chosen = experiments if experiments is not None else [e for e in paper_experiments(rh_mode) + [VALLEY]
+                                                          if e.key in keys]
     for exp in chosen:
         settings = settings_for(exp) if settings_for is not None else TeamSettings(camera=CameraSettings(kind=camera))
         results.append(run_experiment(exp, out, duration_s, settings, progress, plots))

@@ -33,6 +33,7 @@ from aria_link.emulator import Emulator
 from rhlf.control.law import Limits
 from rhlf.control.geometry import BearingFrame
 from rhlf.formation.leader import LeaderProgram
+from rhlf.formation.narrow import NarrowWatch
 from rhlf.formation.scenario import Scenario
 
 from .agent import AgentSettings, RobotAgent, make_core
@@ -104,6 +105,8 @@ class TeamSettings:
     command_window_s: float = 1.0
     max_clock_offset_s: float = 0.01
     resume_ramp_s: float = 1.0
+    avoidance: bool | None = None
+    """Every agent runs the safety layer on its sonar (:mod:`rhlf.runtime.guard`); None: when the scenario has walls."""
 
 
 @dataclass
@@ -118,6 +121,13 @@ class RunOutcome:
     lost: list[str] = field(default_factory=list)
     signal: int | None = None
     """The signal that interrupted the run (Ctrl-C is SIGINT), None when it was not interrupted by one."""
+
+
+def narrow_watch(scenario: Scenario) -> NarrowWatch | None:
+    """The group server's narrow-passage switch of the scenario, None when it has none."""
+    if scenario.narrow is None:
+        return None
+    return NarrowWatch(scenario.narrow, scenario.schedule, scenario.formations[scenario.narrow.formation])
 
 
 class EmulatedTeam:
@@ -180,7 +190,8 @@ class EmulatedTeam:
                              lost_after_s=self.settings.lost_after_s,
                              camera_poll=camera_poll(self.camera) if self.vision is None else None,
                              start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
-                             camera_ids=self.vision.ids if self.vision is not None else ())
+                             camera_ids=self.vision.ids if self.vision is not None else (),
+                             narrow=narrow_watch(self.scenario))
         if self.recording is not None:      # the recording keeps every message of the team, the server's own too
             bus.set_interest(EVERYTHING)
             bus.subscribe(None, self.recording.on_bus)
@@ -235,7 +246,8 @@ class EmulatedTeam:
                                  camera_ids=self.vision.ids if self.vision is not None else (),
                                  lockstep_wait_s=s.lockstep_wait_s, missed_sip_after_s=None,
                                  server_timeout_s=s.server_timeout_s, command_window_s=s.command_window_s,
-                                 max_clock_offset_s=s.max_clock_offset_s)
+                                 max_clock_offset_s=s.max_clock_offset_s,
+                                 avoidance=s.avoidance if s.avoidance is not None else bool(self.scenario.walls))
         program = None if s.teleop else s.leader_program if s.leader_program is not None else self.scenario.leader
         for name in self.scenario.robots:
             robot = self.robots[name]

@@ -52,7 +52,7 @@ from .bus import InProcessBus, InProcessHub, TeamBus
 from .bus_keys import EVERYTHING
 from .config import LabConfig
 from .demo import write_summary
-from .emulated import CameraSettings, EmulatedTeam, TeamSettings
+from .emulated import CameraSettings, EmulatedTeam, TeamSettings, narrow_watch
 from .limits import LimitsTable, describe, lowered, raised_by, robot_limits
 from .messages import Codec
 from .plots import plot_run, plotting_available
@@ -361,7 +361,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                  lost_after_s=cfg.lost_after_s, start_delay_s=cfg.scenario.dt,
                                  heartbeat_period_s=cfg.heartbeat_period_s, config_hash=cfg.config_hash,
                                  code_version=code_version(), camera_required=cfg.camera.source != "none",
-                                 camera_ids=cfg.camera.ids, camera_check=_camera_check(cfg))
+                                 camera_ids=cfg.camera.ids, camera_check=_camera_check(cfg),
+                                 narrow=narrow_watch(cfg.scenario))
             if recording is not None:       # the recording keeps every message of the team, the server's own too
                 buses[-1].set_interest(EVERYTHING)
                 buses[-1].subscribe(None, recording.on_bus)
@@ -383,7 +384,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                      camera_ids=cfg.camera.ids,
                                      server_timeout_s=cfg.server_timeout_s, command_window_s=cfg.command_window_s,
                                      max_clock_offset_s=cfg.max_clock_offset_s, config_hash=cfg.config_hash,
-                                     code_version=code_version())
+                                     code_version=code_version(), avoidance=bool(cfg.scenario.walls))
             for n in names:
                 rc = cfg.robots[n]
                 robot = Robot.connect(rc.port, baud=rc.baud, profile=rc.profile, clock=clock, name=n,

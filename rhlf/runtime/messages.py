@@ -152,6 +152,11 @@ def _check_posture(b: Mapping, where: str) -> None:
     if b.get("std") is not None:
         fields.numbers(b["std"], join(where, "std"), 3, lo=0.0)
     _choice(b, "state", where, AGENT_STATES)
+    if b.get("room") is not None:
+        room = b["room"]
+        if not isinstance(room, list) or len(room) != 2 or not isinstance(room[1], bool) \
+                or (room[0] is not None and not _num({"w": room[0]}, "w", f"{where} room[0]") >= 0):
+            raise MessageError(f"{where}: field 'room' must be [free width m >= 0 or null, blocked true/false]")
     if b.get("limits") is not None:
         fields.numbers(b["limits"], join(where, "limits"), 4, positive=True)
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from rhlf.formation.graph import Schedule
+from rhlf.formation.narrow import NarrowWatch, room_reports
 
 from .bus import TeamBus
 from .bus_keys import server_interest
@@ -67,8 +68,10 @@ class GroupServer:
                  config_hash: str = "", code_version: str = "", preflight: bool = True,
                  camera_required: bool = False, camera_check: Callable[[], list[str]] | None = None,
                  mono: Callable[[], float] | None = None, camera_ids: tuple[str, ...] = (),
-                 marker_window_s: float = 2.0) -> None:
+                 marker_window_s: float = 2.0, narrow: NarrowWatch | None = None) -> None:
         """
+        :param narrow: switches the team to its column in narrow passages from the robots' room reports
+            (their postures' ``room``; :mod:`rhlf.formation.narrow`); the new schedule goes out at once.
         :param mono: the server's monotonic clock (s) for arrival times and its own timers (default ``now``).
         :param epoch: this server's epoch (default: 16 random hex digits, new at every start).
         :param preflight: wait for every agent's passing ``preflight`` report before the start.
@@ -84,6 +87,7 @@ class GroupServer:
         self.id = server_id
         self.bus = bus
         self.schedule = schedule
+        self.narrow = narrow
         self.now = now
         self.mono = mono or now
         self.lost_after_s = lost_after_s
@@ -337,6 +341,8 @@ class GroupServer:
         """One server period (see the module docstring)."""
         now, mono = self.now(), self.mono()
         self._heartbeat(mono)
+        if self.narrow is not None:
+            self._narrow_step(now)
         fixes = list(self.camera_poll(now)) if self.camera_poll is not None else []
         with self._lock:
             fixes += self._fix_queue
@@ -384,6 +390,20 @@ class GroupServer:
         ts = self.schedule_time()
         self._send("team", {"postures": postures, "lost": sorted(self.lost),
                             "formation": self.schedule.formation_at(max(ts, 0.0)).name if ts is not None else None})
+
+    def _narrow_step(self, now: float) -> None:
+        """Feed the robots' room reports to the narrow-passage switch (a new schedule goes out in this step)."""
+        ts = self.schedule_time()
+        if ts is None or ts < 0.0 or self.group_stopped is not None:
+            return
+        with self._lock:
+            reports = room_reports(self.postures)
+        new = self.narrow.update(ts, reports)
+        if new is not None:
+            self.schedule = new
+            name = new.entries[-1].formation.name
+            log.warning("server: room reports: the team switches to formation %s at schedule time %.1f s", name, ts)
+            self.lost_events.append((now, "*", f"formation {name} from the robots' room reports"))
 
     def waiting_for(self) -> list[str]:
         """The robots of the schedule not heard from yet (the automatic start waits for every one, and for

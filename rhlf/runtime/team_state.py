@@ -96,6 +96,11 @@ class TeamView:
         with self._lock:
             return self._postures.get(robot)
 
+    def robots(self) -> list[str]:
+        """The robots a posture has been received from."""
+        with self._lock:
+            return list(self._postures)
+
     def state(self, robot: str) -> tuple[str, str] | None:
         """(state, reason) last reported by the robot's agent, or None."""
         with self._lock:
