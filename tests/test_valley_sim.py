@@ -10,6 +10,7 @@ from aria_tools.rhlf_cli import main
 from rhlf.formation.scenario import load_scenario
 from rhlf.runtime.bodies import scenario_bodies
 from rhlf.sim.simulator import simulate
+from rhlf.sim.world import point_segment
 
 
 @pytest.fixture(scope="module")
@@ -25,9 +26,10 @@ def test_the_team_switches_to_the_column_and_back_from_its_room_reports(valley):
     # the switch comes from the sonar: the leader sees the funnel narrow before it reaches the valley (x = 9 m)
     k = int(round(t_in / valley.scenario.dt))
     assert valley.poses["R1"][k, 0] < 9.0
-    # and back once the last robot is out of the valley (its walls end beyond x = 13.8 m)
+    # and back once every robot is out of the valley (its walls 0.5 and 0.7 m from the leader's path)
     k = int(round(t_out / valley.scenario.dt))
-    assert valley.poses["R6"][k, 0] > 13.0
+    for r, p in valley.poses.items():
+        assert min(point_segment(p[k, 0], p[k, 1], w) for w in valley.scenario.walls) > 1.0, r
     assert [e.formation.name for e in valley.schedule.entries] == ["triangle", "column", "triangle"]
 
 
