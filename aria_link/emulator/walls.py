@@ -1,4 +1,5 @@
-"""Walls of the emulated world: line segments (world frame, m), ray casting for sonar, disc collisions."""
+"""Walls of the emulated world: line segments (world frame, m), distances and disc collisions (the sonar's
+echoes are :mod:`aria_link.emulator.sonar`'s)."""
 from __future__ import annotations
 
 import math
@@ -28,7 +29,7 @@ def rectangle(x_min: float, y_min: float, x_max: float, y_max: float) -> tuple[S
 
 
 class Walls:
-    """A set of wall segments with the two queries the emulator needs."""
+    """A set of wall segments with the queries the emulator's motion model needs."""
 
     def __init__(self, segments: Iterable[Segment | Sequence[float]] = ()) -> None:
         self.segments: tuple[Segment, ...] = tuple(
@@ -36,22 +37,6 @@ class Walls:
 
     def __bool__(self) -> bool:
         return bool(self.segments)
-
-    def ray(self, x: float, y: float, th: float, max_range: float = SONAR_MAX_RANGE_M) -> float:
-        """Distance (m) from (x, y) along heading ``th`` to the nearest wall, or ``max_range``."""
-        dx, dy = math.cos(th), math.sin(th)
-        best = max_range
-        for s in self.segments:
-            ex, ey = s.x1 - s.x0, s.y1 - s.y0
-            den = dx * ey - dy * ex
-            if abs(den) < 1e-12:
-                continue
-            wx, wy = s.x0 - x, s.y0 - y
-            t = (wx * ey - wy * ex) / den  # along the ray
-            u = (wx * dy - wy * dx) / den  # along the segment
-            if 0.0 <= u <= 1.0 and 0.0 <= t < best:
-                best = t
-        return best
 
     def distance(self, x: float, y: float) -> float:
         """Distance (m) from (x, y) to the nearest wall (inf without walls)."""
