@@ -51,7 +51,7 @@ def simulation() -> None:
     t_last = w.switches[-1][0]
     settle = {f: settle_after(res.t, np.linalg.norm(res.true_errors(f), axis=1), t_last) for f in res.logs}
     print(f"simulation ({wall:.0f} s wall): contacts {len(w.contacts)} {w.contacts}; switches {w.switches}")
-    print("   settled after the last switch (s): " + ", ".join(f"{f} {v}" for f, v in settle.items()))
+    print("   settled after the last switch (s): " + ", ".join(f"{f} {v if v is None else round(v, 1)}" for f, v in settle.items()))
     print(f"   least gap ahead to a wall beyond the stop distance: {min(w.stop_margin_m.values()):.3f} m; "
           f"to a teammate: {min(w.teammate_stop_margin_m.values()):.3f} m; least clearance "
           f"{min(w.clearance_m.values()):.3f} m")
@@ -98,7 +98,7 @@ def demo() -> None:
     for f in scenario.followers:
         t, e = true_errors(schedule, tracks, f, scenario.bearing)
         settle[f] = settle_after(t, e, t_last)
-    print("   settled after the last switch (s): " + ", ".join(f"{f} {v}" for f, v in settle.items()))
+    print("   settled after the last switch (s): " + ", ".join(f"{f} {v if v is None else round(v, 1)}" for f, v in settle.items()))
     print(f"   safety-layer episodes: {episodes}")
 
 
