@@ -69,10 +69,11 @@ def run(tmp_path_factory):
             EmulatedTeam(scenario, TeamSettings(gains="constant"), runlog, recording=rec) as team:
         team.run(DURATION_S)
         logging.getLogger("rhlf.test").warning("a warning during the run")
+        team_now = team.clock.now()
         cycles = {n: a.cycles for n, a in team.agents.items()}
         missed = {n: a.missed_sips for n, a in team.agents.items()}
     rec.capture_file.close()
-    return out, cycles, missed, rec
+    return out, cycles, missed, rec, team_now
 
 
 def _summary(path):
@@ -83,7 +84,7 @@ def _summary(path):
 
 
 def test_every_channel_one_message_per_cycle_per_robot(run):
-    out, cycles, missed, rec = run
+    out, cycles, missed, rec, team_now = run
     _, counts = _summary(out / "run.mcap")
     assert rec.dropped == 0 and rec.errors == 0 and rec.recorder.errors == 0
     for n in ROBOTS:
@@ -107,7 +108,9 @@ def test_every_channel_one_message_per_cycle_per_robot(run):
                  "preflight/R3", "command/server"):
         assert counts.get(f"/bus/{kind}", 0) > 0, kind
     assert counts["/log"] >= 1
-
+    logged = [it for it in reader.messages(out / "run.mcap", ["/log"]) if it.message["name"] == "rhlf.test"]
+    assert len(logged) == 1 and logged[0].message["message"] == "a warning during the run"
+    assert logged[0].t == pytest.approx(team_now, abs=0.2)          # on team time, the team's clock
 
 def test_every_message_decodes_against_its_schema(run):
     out, *_ = run
@@ -367,3 +370,12 @@ def test_demo_ros2_option_records_the_ros2_channels(tmp_path, monkeypatch, capsy
     assert "recordings: A_switch_constant.mcap" in capsys.readouterr().out
     counts = reader.topics(tmp_path / "A_switch_constant.mcap")
     assert counts["/ros/R2/cmd_vel"] == counts["/R2/control"] and counts["/ros/R3/odom"] == counts["/R3/estimate"]
+
+
+def test_view_needs_the_zenoh_bus(capsys):
+    from pathlib import Path
+    from aria_tools.rhlf_cli import main
+    pytest.importorskip("foxglove")
+    cfg = Path(__file__).resolve().parents[1] / "examples" / "lab-emulated.toml"
+    assert main(["view", str(cfg)]) == 2
+    assert "a viewer in another process needs the Zenoh bus" in capsys.readouterr().err

@@ -3,7 +3,6 @@ team bus."""
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import sys
 import threading
 import time
@@ -81,10 +80,8 @@ def run(args: argparse.Namespace) -> int:
     return 0 if code in (0, 130, 143) else code
 
 
+
 def _loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    """True for 127.0.0.0/8, ::1 or localhost (the configuration's own test of an endpoint)."""
+    from rhlf.runtime.config import is_loopback_endpoint
+    return is_loopback_endpoint(f"tcp/[{host}]:0" if ":" in host else f"tcp/{host}:0")

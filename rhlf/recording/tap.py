@@ -99,9 +99,9 @@ class _LogHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self._rec.write("/log", "foxglove.Log", self._now(),
-                            log_message(self._now(), record.levelname, record.getMessage(), record.name,
-                                        record.pathname, record.lineno))
+            t = self._now()
+            self._rec.write("/log", "foxglove.Log", t, log_message(t, record.levelname, record.getMessage(),
+                                                                   record.name, record.pathname, record.lineno))
         except Exception:  # noqa: BLE001 - logging must never fail the caller
             self.handleError(record)
 
@@ -136,7 +136,7 @@ class RunRecording(RunObserver):
     def log_handler(self, level: int = logging.INFO) -> logging.Handler:
         """A logging handler writing ``/log`` (attach it to the root logger for the run)."""
         if self._handler is None:
-            self._handler = _LogHandler(self.recorder, self.now, level)
+            self._handler = _LogHandler(self.recorder, lambda: self.now(), level)   # now may be set later
         return self._handler
 
     def on_bus(self, msg) -> None:
