@@ -1,8 +1,7 @@
 """One MCAP file, written by its own thread: a control cycle only queues a message, never waits for the disk.
 
-:class:`McapRecorder` takes ``(topic, schema, team time, message)`` (or a function building a cycle's messages, :meth:`McapRecorder.defer`)
-from any thread through a bounded
-:class:`~rhlf.runtime.outbox.Outbox` (a full queue drops the oldest message and counts it in
+:class:`McapRecorder` takes ``(topic, schema, team time, message)``, or a function building a cycle's messages
+(:meth:`McapRecorder.defer`), from any thread through a bounded :class:`~rhlf.runtime.outbox.Outbox` (a full queue drops the oldest item and counts it in
 :attr:`McapRecorder.dropped`, as the run log drops rows); its writer thread encodes (JSON, or ROS 2 CDR for the
 ``ros2`` channels), registers each schema and channel the first time it is used, and writes zstd-compressed
 chunks. Messages are stamped with team time (``log_time`` = ``publish_time``, ns). Metadata records (the run's
@@ -26,7 +25,8 @@ from .schemas import SCHEMAS
 
 log = logging.getLogger(__name__)
 
-#: Messages a recorder's queue holds: about 10 s of three robots' cycles at 10 Hz.
+#: Items a recorder's queue holds (a cycle's messages are one item, each link record one): about 30 s of three
+#: robots at 10 Hz.
 QUEUE_MESSAGES = 4000
 RECORD_HINT = "recordings need the record extra: pip install 'aria-link-rhlf[record]' (mcap, mcap-ros2-support)"
 
