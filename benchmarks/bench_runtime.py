@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -36,10 +37,15 @@ from rhlf.runtime.lab import run_lab
 from rhlf.runtime.runlog import read_run_csv
 
 
+#: The agents' server timeout in these runs (s): on the shared machine the server's loop was seen to stall for
+#: more than the default 0.5 s, which holds the team until an operator's resume; the latency needs no hold.
+SERVER_TIMEOUT_S = 2.0
+
+
 def latency(gains: str, seconds: float, out: Path, sip_phases: str = "spread") -> dict:
     tag = f"{gains}-{sip_phases}"
     cfg = lab_config_from_dict({
-        "team": {"name": f"bench-{tag}", "clock": "real"},
+        "team": {"name": f"bench-{tag}", "clock": "real", "server_timeout_s": SERVER_TIMEOUT_S},
         "scenario": {"file": "switch", "gains": gains},
         "camera": {"source": "emulated"},
         "bus": {"backend": "inprocess"},
@@ -47,7 +53,13 @@ def latency(gains: str, seconds: float, out: Path, sip_phases: str = "spread") -
                    "R2": {"port": f"emu://bench-{tag}-R2"}, "R3": {"port": f"emu://bench-{tag}-R3"}},
         "emulator": {"sip_phases": sip_phases},
     })
-    result = run_lab(cfg, "all", out_dir=out / tag, duration_s=seconds)
+    stop = threading.Event()
+    give_up = threading.Timer(3 * seconds + 60.0, stop.set)   # a team held (see SERVER_TIMEOUT_S) ends anyway
+    give_up.start()
+    try:
+        result = run_lab(cfg, "all", out_dir=out / tag, duration_s=seconds, stop=stop)
+    finally:
+        give_up.cancel()
     return _stats(gains, [read_run_csv(result.log_path)[f] for f in ("R2", "R3")])
 
 
@@ -72,7 +84,7 @@ def latency_lab_layout(gains: str, seconds: float, out: Path) -> dict:
     """The same figure with one process per robot and the server (see the module docstring)."""
     robots = [Robot("amigo-sh", "R1", (0.5, 1.5, 0.0)), Robot("p3dx-sh", "R2", (0.0, 2.5, -1.5707963)),
               Robot("p3dx-sh", "R3", (0.5, 0.0, 1.5707963))]
-    run = run_lab_layout("switch", robots, gains, seconds, out / f"lab-{gains}")
+    run = run_lab_layout("switch", robots, gains, seconds, out / f"lab-{gains}", server_timeout_s=SERVER_TIMEOUT_S)
     lat = np.concatenate([run.latency_s[f] for f in ("R2", "R3")]) * 1e3
     dec = np.concatenate([run.decision_s[f] for f in ("R2", "R3")]) * 1e3
     return {"gains": gains, "n": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),

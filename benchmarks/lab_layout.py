@@ -71,18 +71,22 @@ def _all_running(folder: Path, names: list[str]) -> bool:
 
 
 def _write_config(folder: Path, scenario: str, gains: str, port: int, urls: dict[str, str],
-                  robots: list[Robot]) -> Path:
+                  robots: list[Robot], server_timeout_s: float) -> Path:
     cfg = folder / "lab.toml"
     tables = "".join(f'[robots.{r.name}]\nport = "{urls[r.name]}"\nprofile = "{r.profile}"\n' for r in robots)
     cfg.write_text(f'[team]\nname = "benchlab"\nclock = "real"\nlog_dir = "{folder}"\n'
+                   f'server_timeout_s = {server_timeout_s}\n'
                    f'[scenario]\nfile = "{scenario}"\ngains = "{gains}"\n[camera]\nsource = "none"\n'
                    f'[bus]\nbackend = "zenoh"\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = ["tcp/127.0.0.1:{port}"]\n'
                    + tables)
     return cfg
 
 
-def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: float, folder: Path) -> LabRun:
-    """Run ``scenario`` (a built-in name or a TOML path) for ``seconds`` of schedule time in the lab layout."""
+def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: float, folder: Path,
+                   server_timeout_s: float = 2.0) -> LabRun:
+    """Run ``scenario`` (a built-in name or a TOML path) for ``seconds`` of schedule time in the lab layout;
+    ``server_timeout_s``: the agents' (``team.server_timeout_s``; longer than the default 0.5 s, as a stall of
+    the server's loop on a shared machine would hold the team until an operator's resume)."""
     folder.mkdir(parents=True, exist_ok=True)
     emu_args = [a for r in robots for a in ("--robot", f"{r.profile}:{r.name}@{r.pose[0]},{r.pose[1]},{r.pose[2]}")]
     emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0", "--sip-phases", "spread",
@@ -96,7 +100,7 @@ def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: floa
                 raise RuntimeError("aria-emulator ended before printing its endpoints")
             name, url = line.split()[:2]
             urls[name] = url
-        cfg = _write_config(folder, scenario, gains, _free_port(), urls, robots)
+        cfg = _write_config(folder, scenario, gains, _free_port(), urls, robots, server_timeout_s)
         base = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg), "--duration", str(seconds), "-v"]
         roles = {"server": ["--role", "server"], **{r.name: ["--role", "agent", "--robot", r.name] for r in robots}}
         for role, args in roles.items():
