@@ -5,7 +5,8 @@ Zenoh on loopback, as on one onboard PC per robot and a workstation, except that
 :func:`run_lab_layout` runs it and returns, per robot, the SIP -> command latencies of its running cycles
 (wall time, from the serial read that returned the SIP's last byte to the command written), per process the
 CPU time it used per second of wall time in the steady window (every robot running; the share of one core),
-and per process what its team-bus endpoint received (messages, bytes, per second of the endpoint's life).
+and per process what its team-bus endpoint received (messages, bytes, per second: an agent's from the team's
+start to the end of its run, the server's over its endpoint's life).
 """
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ import numpy as np
 
 from rhlf.runtime.runlog import read_run_csv
 
-_BUS_LINE = re.compile(r"team bus: received (\d+) messages \((\d+) bytes, (\d+) rejected\) in ([\d.]+) s")
+_BUS_LINE = re.compile(r"team bus at the (start|end): received (\d+) messages \((\d+) bytes, (\d+) rejected\) "
+                       r"in ([\d.]+) s")
 _TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -60,6 +62,17 @@ def _cpu_s(pid: int) -> float:
     """User + system CPU time (s) of process ``pid`` and its threads so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def _wait_listening(port: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"the server's router did not listen on port {port} within {timeout_s:g} s")
 
 
 def _all_running(folder: Path, names: list[str]) -> bool:
@@ -100,17 +113,24 @@ def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: floa
                 raise RuntimeError("aria-emulator ended before printing its endpoints")
             name, url = line.split()[:2]
             urls[name] = url
-        cfg = _write_config(folder, scenario, gains, _free_port(), urls, robots, server_timeout_s)
+        port = _free_port()
+        cfg = _write_config(folder, scenario, gains, port, urls, robots, server_timeout_s)
         base = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg), "--duration", str(seconds), "-v"]
         roles = {"server": ["--role", "server"], **{r.name: ["--role", "agent", "--robot", r.name] for r in robots}}
         for role, args in roles.items():
             with open(folder / f"{role}.err", "w") as err:
                 procs[role] = subprocess.Popen(base + args, stdin=subprocess.DEVNULL, stderr=err)
+            if role == "server":
+                _wait_listening(port, procs[role])      # the agents connect to its router: it must be up first
         names = [r.name for r in robots]
         deadline = time.monotonic() + 180.0
         while not _all_running(folder, names):
-            if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
-                raise RuntimeError(f"the team did not start: see {folder}/*.err")
+            ended = [role for role, p in procs.items() if p.poll() is not None]
+            if ended or time.monotonic() > deadline:
+                words = {role: (folder / f"{role}.err").read_text(errors="replace").splitlines()[-3:]
+                         for role in ended or ["server"]}
+                raise RuntimeError(f"the team did not start ({'ended: ' + ', '.join(ended) if ended else 'timeout'}):"
+                                   f" {words}")
             time.sleep(0.5)
         pids = {**{role: p.pid for role, p in procs.items()}, "emulator": emu.pid}
         t_a, cpu_a = time.monotonic(), {role: _cpu_s(pid) for role, pid in pids.items()}
@@ -138,10 +158,11 @@ def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: floa
         latency[n] = tr["latency_s"][run][np.isfinite(tr["latency_s"][run])]
         decision[n] = tr["decision_time_s"][run][np.isfinite(tr["decision_time_s"][run])]
     bus = {}
-    for role in procs:
-        m = _BUS_LINE.search((folder / f"{role}.err").read_text(errors="replace"))
-        if m:
-            msgs, nbytes, _rej, life = int(m[1]), int(m[2]), int(m[3]), float(m[4])
-            bus[role] = (msgs / life, nbytes / life)
+    for role in procs:      # from the team's start (an agent) or the endpoint's opening (the server) to the end
+        found = {m[1]: (int(m[2]), int(m[3]), float(m[5]))
+                 for m in _BUS_LINE.finditer((folder / f"{role}.err").read_text(errors="replace"))}
+        if "end" in found:
+            (m0, b0, t0), (m1, b1, t1) = found.get("start", (0, 0, 0.0)), found["end"]
+            bus[role] = ((m1 - m0) / (t1 - t0), (b1 - b0) / (t1 - t0))
     return LabRun(latency, {role: (cpu_b[role] - cpu_a[role]) / window for role in pids}, bus, decision, window,
                   load)

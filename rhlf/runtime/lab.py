@@ -317,6 +317,13 @@ def _own_limits(name: str, robot: Robot, table: LimitsTable | None) -> Limits:
     return own
 
 
+def _log_bus(bus: TeamBus, when: str) -> None:
+    """Log what ``bus`` received so far (``-v``; benchmarks/lab_layout.py reads it)."""
+    st = bus.stats
+    log.info("team bus %s: received %d messages (%d bytes, %d rejected) in %.1f s", when, st.received,
+             st.bytes_received, st.rejected, time.monotonic() - bus.opened_s)
+
+
 def _stop_everything(server: GroupServer | None, agents: dict[str, RobotAgent], robots: list[Robot],
                      reason: str) -> None:
     """Tell the team to stop, close every agent (its robot stopped, motors off, CLOSE), then every robot that
@@ -405,6 +412,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                 if recording is not None and role == "agent":
                     recording.now = agents[n].team_now      # stamps on the team's clock, as the agent's own
         report = _progress(stream)
+        started = False
         _freeze_startup_objects()
         next_step = clock.now()
         while not stop.is_set():
@@ -420,6 +428,10 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                    server.paused_at())
             elif agents:
                 a = next(iter(agents.values()))
+                if a.core.t0 is not None and not started:
+                    started = True
+                    for b in buses:
+                        _log_bus(b, "at the start")
                 if a.closed or (a.core.t0 is not None and a.paused_at is None and a.team_now() - a.core.t0 >= duration):
                     break
             next_step += cfg.scenario.dt
@@ -441,9 +453,7 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
             for c in closers:
                 c()
             for b in buses:
-                st = b.stats
-                log.info("team bus: received %d messages (%d bytes, %d rejected) in %.1f s", st.received,
-                         st.bytes_received, st.rejected, time.monotonic() - b.opened_s)
+                _log_bus(b, "at the end")
                 b.close()
             if emulator is not None:
                 emulator.close()
