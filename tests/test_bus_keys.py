@@ -41,6 +41,13 @@ def test_every_kind_has_its_key():
         == ["posture", "fix", "formation"]
 
 
+def test_every_posture_is_one_subscription_without_overlap():
+    keys = agent_interest("R3", ["R1", "R2"], every_posture=True)
+    assert "robot/*/posture" in keys and "robot/R1/status" in keys and "robot/R2/plan" in keys
+    for key in ("robot/R1/posture", "robot/R2/posture", "robot/R3/fix/server", "robot/R2/plan"):
+        assert sum(matches(e, key) for e in keys) == 1, f"{key} would arrive more than once"
+
+
 @pytest.mark.parametrize("expression, key, hit", [
     ("robot/R2/*/*", "robot/R2/fix/server", True),
     ("robot/R2/*/*", "robot/R2/posture", False),

@@ -304,10 +304,8 @@ class RobotAgent:
         switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`); with the safety layer,
         every robot's postures too."""
         leaders = leaders_over(self.core.schedule, self.name) if isinstance(self.core, FollowerCore) else ()
-        interest = agent_interest(self.name, leaders)
-        if self.guard is not None:     # its safety layer tells teammates' echoes by every robot's posture
-            interest += ("robot/*/posture",)
-        self._direct_bus.set_interest(interest)
+        # its safety layer tells teammates' echoes by every robot's posture
+        self._direct_bus.set_interest(agent_interest(self.name, leaders, every_posture=self.guard is not None))
 
     # ------------------------------------------------------------------ the group server
     def team_now(self) -> float:

@@ -69,12 +69,14 @@ def leaders_over(schedule: Schedule, robot: str) -> tuple[str, ...]:
     return tuple(r for r in schedule.robots if r in found)
 
 
-def agent_interest(robot: str, leaders: Iterable[str] = ()) -> tuple[str, ...]:
+def agent_interest(robot: str, leaders: Iterable[str] = (), every_posture: bool = False) -> tuple[str, ...]:
     """An agent's key expressions: what is addressed to it, the server's team-wide messages (not the ``team``
-    snapshot) and its ``leaders``' :data:`LEADER_KINDS`."""
+    snapshot) and its ``leaders``' :data:`LEADER_KINDS`; with ``every_posture`` every robot's posture instead of
+    its leaders' (one expression for all, so no posture arrives twice through overlapping subscriptions)."""
     keys = [f"robot/{robot}/*/*", "team/heartbeat/*", "team/formation/*", "team/command/*"]
-    keys += [f"robot/{leader}/{kind}" for leader in leaders for kind in LEADER_KINDS]
-    return tuple(keys)
+    keys += [f"robot/{leader}/{kind}" for leader in leaders for kind in LEADER_KINDS
+             if not (every_posture and kind == "posture")]
+    return tuple(keys) + (("robot/*/posture",) if every_posture else ())
 
 
 def server_interest(camera_fixes: bool = False) -> tuple[str, ...]:
