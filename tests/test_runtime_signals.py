@@ -252,3 +252,21 @@ def test_a_signal_stops_the_demo_with_its_status(tmp_path, sig):
                                              f"stopped; logs so far are in {tmp_path}")
     doc = json.loads((tmp_path / "summary.json").read_text())[0]
     assert doc["interrupted"] and doc["t_end"] >= 20.0
+
+
+def test_the_runtime_takes_a_signal_over_from_the_client_that_connected_first():
+    """A program's stop_signals block gets SIGTERM even when a robot client connected earlier installed its
+    exit-on-signal handler (otherwise what the block does on a signal would depend on what ran before)."""
+    from aria_link.client.safety import exit_on_signal
+    from rhlf.runtime.signals import Interrupted, stop_signals
+
+    before = signal.signal(signal.SIGTERM, exit_on_signal)
+    try:
+        with pytest.raises(Interrupted) as caught:
+            with stop_signals():
+                os.kill(os.getpid(), signal.SIGTERM)
+                wait_until(lambda: False, 5.0)          # the handler raises here, at the next bytecode
+        assert caught.value.signum == signal.SIGTERM
+        assert signal.getsignal(signal.SIGTERM) is exit_on_signal, "the client's handler is back after the block"
+    finally:
+        signal.signal(signal.SIGTERM, before)

@@ -53,7 +53,9 @@ def close_all() -> None:
 atexit.register(close_all)
 
 
-def _on_signal(signum: int, frame: object) -> None:
+def exit_on_signal(signum: int, frame: object) -> None:
+    """The handler :func:`install_signal_handlers` installs: log the signal, then exit with 128 + its number
+    (the exit closes every open client, which stops its robot). A program's own handling may replace it."""
     name = signal.Signals(signum).name
     log.warning("%s received: stopping the robot(s) and exiting", name)
     raise SystemExit(128 + signum)
@@ -78,7 +80,7 @@ def install_signal_handlers() -> bool:
                 continue
             if current in (signal.SIG_DFL, None):
                 try:
-                    signal.signal(sig, _on_signal)
+                    signal.signal(sig, exit_on_signal)
                 except (ValueError, OSError):
                     continue
                 _installed.add(sig)

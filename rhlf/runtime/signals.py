@@ -16,6 +16,8 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
+from aria_link.client.safety import exit_on_signal
+
 #: Signals that stop a program holding robots (those present on this platform).
 HOLD_SIGNALS: tuple[int, ...] = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT")
                                       if hasattr(signal, n))
@@ -83,9 +85,10 @@ def signals_deferred() -> Iterator[None]:
 
 
 def _ours_to_take(handler: object) -> bool:
-    """A disposition we may replace: the default or Python's Ctrl-C handler (not an ignored signal, not a
-    handler of the program's own, not that of an enclosing :func:`stop_signals`, which raises the same)."""
-    return handler in (signal.SIG_DFL, signal.default_int_handler, None)
+    """A disposition we may replace: the default, Python's Ctrl-C handler or the robot client's exit on a
+    signal (installed by an earlier connect; not an ignored signal, not a handler of the program's own, not
+    that of an enclosing :func:`stop_signals`, which raises the same)."""
+    return handler in (signal.SIG_DFL, signal.default_int_handler, None, exit_on_signal)
 
 
 @contextmanager
