@@ -8,7 +8,7 @@ import serial
 
 from aria_link.clock import VirtualClock
 from aria_link.emulator import Emulator, FaultSpec, FaultSpecError, RobotSpec
-from aria_link.emulator.faults import SLOT_S, ByteFaults, Schedule, direction_rng
+from aria_link.emulator.faults import ByteFaults, Schedule, direction_rng
 from aria_link.protocol import Command, PacketParser, encode_command
 
 C = Command
@@ -48,22 +48,6 @@ def test_byte_faults_are_reproducible_for_a_seed_and_independent_of_chunking():
     assert a == stream(spec, 5, data, 7) == stream(spec, 5, data, 1000)
     assert a != stream(spec, 6, data, 7)
     assert a != data
-
-
-def test_what_a_start_sent_does_not_shift_the_faults_that_follow():
-    """A handshake retried after a corrupted reply sends more bytes; from the next slot of link time on, the same
-    traffic meets the same faults (so a run is reproducible seed for seed whatever its start took)."""
-    data = bytes(random.Random(2).randrange(256) for _ in range(3000))
-    spec = FaultSpec.parse("drop=0.02,corrupt=0.02,dup=0.02").down
-
-    def run(start_bytes: int, seed: int = 5) -> list[bytes]:
-        faults = ByteFaults(spec, direction_rng(seed, "r", "down"), 10.0)
-        faults.push(bytes(start_bytes), 10.2)                      # the start, in the first slot
-        return [faults.push(data[i:i + 100], 10.0 + SLOT_S * (1 + i / 1000)) or b"" for i in range(0, 3000, 100)]
-
-    assert run(40) == run(400) == run(4000)
-    assert run(40) != run(40, seed=6)
-    assert b"".join(run(40)) != data
 
 
 def test_byte_fault_rates():

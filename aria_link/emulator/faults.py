@@ -20,11 +20,7 @@ lost; ``unplug=D@WHEN`` (both directions only): the endpoint goes away and comes
 M s). Several ``stall``/``unplug`` items may be given.
 
 Every random draw comes from ``random.Random`` seeded with the spec's seed, the link's name and the
-direction, so the same bytes through the same spec and seed come out the same. The per-byte draws start a new
-stream every :data:`SLOT_S` of link time (seeded from the link's stream and the slot's number): what a slot
-does depends only on the bytes sent within it, so a run whose start takes a varying number of bytes (a
-handshake retried after a corrupted reply) still gets, slot by slot, the same faults on the same traffic
-afterwards, seed for seed.
+direction, so the same bytes through the same spec and seed come out the same.
 """
 from __future__ import annotations
 
@@ -253,21 +249,14 @@ class _Windows:
         return best
 
 
-#: Link time (s) after which the per-byte fault draws start a fresh stream (see the module docstring).
-SLOT_S = 1.0
-
-
 class ByteFaults:
     """Applies one direction's faults to a byte stream: :meth:`push` bytes in, :meth:`pop_due` them out."""
 
     def __init__(self, spec: DirectionFaults, rng: random.Random, t0: float) -> None:
         self.spec = spec
         self.stats = FaultStats()
-        self._stalls = _Windows(spec.stalls, t0, random.Random(rng.random()))
-        self._base = rng.getrandbits(64)
-        self._t0 = t0
-        self._slot: int | None = None
         self._rng = rng
+        self._stalls = _Windows(spec.stalls, t0, random.Random(rng.random()))
         self._queue: list[tuple[float, int, bytes]] = []
         self._order = 0
         self._last_release = -math.inf
@@ -279,9 +268,6 @@ class ByteFaults:
         if s.stalls and self._stalls.active(now):
             st.stalled += len(data)
             return None
-        slot = math.floor((now - self._t0) / SLOT_S + 1e-9)
-        if slot != self._slot:
-            self._slot, self._rng = slot, random.Random(f"{self._base}:{slot}")
         if s.drop or s.corrupt or s.dup:
             rng = self._rng
             out = bytearray()
@@ -333,5 +319,5 @@ def direction_rng(seed: int, link: str, direction: str) -> random.Random:
     return random.Random(f"aria-emu:{seed}:{link}:{direction}")
 
 
-__all__ = ["ByteFaults", "DirectionFaults", "FaultSpec", "FaultSpecError", "FaultStats", "SLOT_S", "Schedule",
+__all__ = ["ByteFaults", "DirectionFaults", "FaultSpec", "FaultSpecError", "FaultStats", "Schedule",
            "direction_rng"]
