@@ -136,8 +136,10 @@ def test_bus_losing_the_leaders_posture_makes_followers_hold_until_a_resume(tmp_
         first = int(np.argmax(tr["state"] == "holding"))
         back = first + int(np.argmax(tr["state"][first:] == "running"))
         assert 10.4 <= tr.t[first] <= 10.8 and set(tr["state"][first:back]) == {"holding"}
-        assert np.all(tr.t[first:back] == tr.t[first]), "its schedule time stood still while it held"
-        reasons = list(tr["reason"][first:back])
+        latched = first + int(np.argmax(["until the group server's resume" in x for x in tr["reason"][first:]]))
+        assert tr.t[latched] - tr.t[first] == pytest.approx(1.0, abs=0.15), "latched after LATCH_AFTER_S"
+        assert np.all(tr.t[latched:back] == tr.t[latched]), "its schedule time stood still while it was latched"
+        reasons = list(tr["reason"][latched:back])
         assert all("posture of leader R1 is" in x and "holding until the group server's resume" in x
                    for x in reasons)
         assert reasons[-1].endswith("(the leaders' postures are back)"), "the hold outlives the fault"

@@ -91,9 +91,15 @@ def test_follower_core_waits_holds_and_resumes():
     assert d.state == "running" and d.v != 0.0 and set(d.row) >= {"e_x", "e_y", "k_x", "x_d"}
     assert abs(d.v) <= P3DX_LIMITS.a_max * 0.1 + 1e-12        # ramps from standstill
     d = core.decide(0.8, Pose(0.0, 0.5, 0.0), 0.03, 0.0, view)
-    assert (d.state, d.v, d.w) == ("holding", 0.0, 0.0) and "posture of leader R1" in d.reason
+    assert (d.state, d.v, d.w, d.latch) == ("holding", 0.0, 0.0, False) and "posture of leader R1" in d.reason
+    view.on_posture(_posture("R1", 1.7, 1.1, 0.0, 0.0, 0.15, seq=5))
+    assert core.decide(1.7, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view).state == "running", \
+        "late by less than LATCH_AFTER_S (bus jitter): it goes on"
+    d = core.decide(2.5, Pose(0.0, 0.5, 0.0), 0.03, 0.0, view)
+    assert (d.state, d.latch) == ("holding", False)
+    d = core.decide(3.5, Pose(0.0, 0.5, 0.0), 0.03, 0.0, view)
     assert d.latch and "holding until the group server's resume" in d.reason, "its leader's data went missing"
-    for k, t in enumerate((0.9, 1.0, 5.0)):
+    for k, t in enumerate((3.6, 3.7, 5.0)):
         view.on_posture(_posture("R1", t, 1.1, 0.0, 0.0, 0.15, seq=9 + k))
         d = core.decide(t, Pose(0.0, 0.5, 0.0), 0.0, 0.0, view)
         assert (d.state, d.v, d.w, d.latch) == ("holding", 0.0, 0.0, False), "fresh postures do not end the hold"

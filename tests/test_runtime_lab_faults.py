@@ -191,7 +191,7 @@ def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resum
         leader.send_signal(signal.SIGCONT)
     lab.wait(lambda: _csv_has(lab, "R2", "the leaders' postures are back"), 30.0,
              "the follower seeing its leader's postures again, and still holding")
-    assert lab.speeds()["R2"] == 0.0, "the follower did not move by itself"
+    lab.wait(lambda: lab.speeds()["R2"] == 0.0, 30.0, "the holding follower braked to a standstill")
     server.stdin.write("resume\n")
     server.stdin.flush()
     lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")

@@ -306,7 +306,7 @@ def test_the_clock_check_refuses_only_what_the_exchange_proves(caplog):
         assert measured(0.05, 0.0) and measured(0.2, 0.2), "beyond the limit by more than the asymmetry allows"
         assert measured(0.008, 0.001) == []
         slow = measured(0.05, 0.2)
-        assert len(slow) == 1 and "not known to 10 ms yet (+50.0 ± 100.0 ms from the quickest of 1 exchanges" in \
+        assert len(slow) == 1 and "not known to 10 ms yet (+50.0 ± 100.0 ms from the quickest exchange so far" in \
             slow[0], "one slow exchange proves nothing: the preflight measures on"
         assert measured(0.05, 0.2, CLOCK_PATIENCE) == [], "a bus this slow in every exchange: left to chrony"
     assert any("too slow to check it to 10 ms; trusting chrony" in r.getMessage() for r in caplog.records)

@@ -642,9 +642,8 @@ class RobotAgent:
                        f" limit {1e3 * limit:g} ms): synchronise the clocks with chrony (hardware.md)")
         elif best.bound_s > limit and self.clock_offset.samples < CLOCK_PATIENCE:
             out.append(f"{where}: clock offset to the server not known to {1e3 * limit:g} ms yet ("
-                       f"{1e3 * best.offset_s:+.1f} ± {1e3 * best.bound_s:.1f} ms from the quickest of "
-                       f"{self.clock_offset.samples} exchanges; measuring until {CLOCK_PATIENCE}): wait, or check "
-                       "the bus's latency")
+                       f"{1e3 * best.offset_s:+.1f} ± {1e3 * best.bound_s:.1f} ms from the quickest exchange so far;"
+                       f" measuring for up to {CLOCK_PATIENCE} exchanges): wait, or check the bus's latency")
         elif best.bound_s > limit and not self._offset_unsure:
             self._offset_unsure = True
             log.warning("%s: clock offset to the server %+.1f ± %.1f ms after %d exchanges: the bus is too slow to "

@@ -4,10 +4,11 @@
 own pose initialised, every leader of the active relation fresh and not down), then steps the controller;
 otherwise it holds (commands zero) and says why. Until it has tracked its leaders (after the start, and after a
 resume, while their agents may not have reported theirs yet) it goes as soon as the data are usable. Once it
-has tracked them, a leader's postures going missing, stale or down (the leader's agent restarted or suspended,
-its link lost) latch a hold (:attr:`Decision.latch`: the agent pauses the schedule there) that only the group
-server's resume ends, even when the postures come back (the reason then says so). It goes on from a reset
-controller (so the acceleration limits start from the robot's real speed).
+has tracked them, a leader's postures missing or stale for ``LATCH_AFTER_S`` (the leader's agent restarted or
+suspended), or a leader down (stopped, its link lost, exited), latch a hold (:attr:`Decision.latch`: the agent
+pauses the schedule there) that only the group server's resume ends, even when the postures come back (the
+reason then says so); a posture late by less than that (bus jitter) holds it only while it is late. It goes
+on from a reset controller (so the acceleration limits start from the robot's real speed).
 
 :class:`LeaderCore` is the group leader: the scenario's program, a trajectory file (both a
 :class:`rhlf.formation.leader.LeaderProgram`) or teleoperation (a stream of ``teleop`` commands from the group server
@@ -35,7 +36,12 @@ from rhlf.formation.desired import RobotState
 from rhlf.formation.leader import LeaderProgram
 from rhlf.formation.plan import LEADER_PLAN_S, Plan, current_plan, program_plan
 
-from .team_state import TeamView
+from .team_state import DOWN_STATES, TeamView
+
+#: A follower that has tracked its leaders latches its hold (until the server's resume) when their data have
+#: been unusable this long (s of team time; twice the default stale limit, so a late posture under bus jitter
+#: holds it only as long as it is late), or at once when a leader says it is down.
+LATCH_AFTER_S = 1.0
 
 
 @dataclass
@@ -82,6 +88,8 @@ class FollowerCore:
         """The controller has tracked the leaders since the start or resume: from then on missing data latch a
         hold (until then the leaders' agents may not have reported their own start or resume yet)."""
         self._data_hold = False
+        self._problem_since: float | None = None
+        self.latch_after_s = LATCH_AFTER_S
         self._last_cmd = (0.0, 0.0)
 
     @property
@@ -120,13 +128,17 @@ class FollowerCore:
         leaders = self.leaders_at(ts)
         problem = team.problem(leaders, t)
         if problem is not None:
-            if not self._tracked:
+            if self._problem_since is None:
+                self._problem_since = t
+            down = any((team.state(r) or ("",))[0] in DOWN_STATES for r in leaders)
+            if not self._tracked or (t - self._problem_since < self.latch_after_s - 1e-9 and not down):
                 return self._hold("holding", problem)
             self.hold(f"{problem}: holding until the group server's resume")
             self._data_hold = True
             d = self._hold("holding", self.stopped_reason)
             d.latch = True
             return d
+        self._problem_since = None
         if self._holding:
             self.controller.reset(v_meas, w_meas)
             self._holding = False
@@ -161,6 +173,7 @@ class FollowerCore:
         """Go on: as at the start, as soon as the leaders' data are usable (their agents resume too)."""
         self.stopped_reason, self.stopped_state = None, "stopped"
         self._data_hold = self._tracked = False
+        self._problem_since = None
 
 
 class LeaderCore:

@@ -366,8 +366,10 @@ class GroupServer:
         if self.t0 is None and self.auto_start and all(r in seen for r in self.schedule.robots) \
                 and self.paused_at() is None and not self.preflight_problems():
             self.start(now + self.start_delay_s)
-        elif self.t0 is not None and now >= self.t0 and self.group_stopped is None:
-            self.command("start", t0=self.t0)     # repeated: a late or restarted agent learns the origin (and holds)
+        elif self.t0 is not None and now >= self.t0:
+            # repeated, also while the group is stopped: a late or restarted agent learns the origin and holds,
+            # so that the operator's one resume moves it with the others
+            self.command("start", t0=self.t0)
         for r in self.schedule.robots:
             age = mono - seen[r] if r in seen else (now - self.t0 if self.t0 is not None else 0.0)
             if r not in self.lost and self.t0 is not None and age > self.lost_after_s:
