@@ -14,9 +14,8 @@ affected robot: the time from the fault until the robot receives a stop command 
 CLOSE; or the firmware watchdog's stop when nothing can reach it) and until its true speed is zero. Then the
 fault is undone where it can be (SIGCONT, the bus back, the process restarted) and the robots are watched for
 motion before the operator's ``resume`` (there must be none), then after it. Finally, with 300 ms of jitter on
-the bus (from the moment the team drives: the start's clock-offset check assumes equal delays both ways), the
-team runs for five minutes and every hold while the leader drives its program is counted (a false hold:
-nothing failed).
+the bus from the launch (the start's clock-offset preflight under one-way jitter included), the team runs for
+five minutes and every hold while the leader drives its program is counted (a false hold: nothing failed).
 
 Goals: server or bus lost: every robot, the leader included, receives a stop within 0.6 s and stands still
 within that plus its braking time at its deceleration; an agent ended by a catchable signal: its robot
@@ -159,12 +158,13 @@ class Sample:
 class Team:
     """Emulator, relay, server and agents of one trial; samples the robots' true speeds every 5 ms."""
 
-    def __init__(self, folder: Path, duration_s: float = 400.0, seed: int = 1) -> None:
+    def __init__(self, folder: Path, duration_s: float = 400.0, seed: int = 1, jitter_s: float = 0.0) -> None:
         self.folder = folder
         folder.mkdir(parents=True, exist_ok=True)
         self.emu = Emulator([RobotSpec(PROFILES[n], name=n, pose=p) for n, p in POSES.items()], "tcp", tcp_port=0)
         bus_port = _free_port()
         self.relay = Relay(bus_port, seed)
+        self.relay.jitter_s = jitter_s
         robots = "".join(f'[robots.{n}]\nport = "{self.emu.urls[n]}"\nprofile = "{PROFILES[n]}"\n' for n in POSES)
         self.cfg = folder / "lab.toml"
         self.cfg.write_text(f'[team]\nname = "faultlab"\nclock = "real"\nlog_dir = "{folder}"\n'
@@ -281,6 +281,13 @@ def stop_times(team: Team, name: str, t_fault: float) -> tuple[float | None, str
             None if t_still is None else t_still - t_fault)
 
 
+def _text(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
 def speeds_at(team: Team, t: float) -> dict[str, float]:
     samples = team.samples
     s = next((s for s in samples if s.t >= t), samples[-1])
@@ -378,10 +385,13 @@ def run_fault(fault: str, folder: Path) -> Trial:
             team.procs[target].send_signal(signal.SIGCONT)
         elif fault == "server-kill":
             team.procs["server"].wait(10)
-            team.start("server")
+            seen = _text(team.folder / "server.err").count("holding")
+            team.start("server")        # the resume must find it running: wait until it reports the hold
+            team.wait(lambda: _text(team.folder / "server.err").count("holding") > seen, 90)
         elif fault.startswith("agent-"):
             team.procs[target].wait(10)
-            team.start(target)
+            team.start(target)          # the resume must find it running: wait until it says it holds
+            team.wait(lambda: "joined a team already running" in _text(team.folder / f"faultlab_{target}.csv"), 90)
         elif fault.startswith("unplug-"):
             team.emu.replug(target)
         t_undo = time.monotonic()
@@ -406,12 +416,11 @@ def run_jitter(folder: Path, seconds: float, jitter_s: float) -> dict:
 
     driving_until = load_scenario("switch").leader.end     # holds after the leader's program ends are its stop
 
-    team = Team(folder / "jitter", duration_s=seconds + 10)
+    t_launch = time.monotonic()
+    team = Team(folder / "jitter", duration_s=seconds + 10, jitter_s=jitter_s)   # from the start: the preflight too
     try:
-        started = team.wait(lambda: all(team.moving(n) for n in POSES), 90)
-        # from the start on: the preflight's clock-offset check (NTP-style, which assumes the same delay both
-        # ways) is not what is measured here, and jitter on one leg biases it by up to half the jitter
-        team.relay.jitter_s = jitter_s
+        started = team.wait(lambda: all(team.moving(n) for n in POSES), 120)
+        start_s = time.monotonic() - t_launch
         t0 = time.monotonic()
         team.wait(lambda: all(p.poll() is not None for p in team.procs.values()), seconds + 60)
         wall = time.monotonic() - t0
@@ -431,7 +440,7 @@ def run_jitter(folder: Path, seconds: float, jitter_s: float) -> dict:
         holds[n] = len(reasons)
         if reasons:
             print(f"  {n}: first hold: {reasons[0]}")
-    return {"started": started, "seconds": wall, "jitter_s": jitter_s, "holds": holds,
+    return {"started": started, "start_s": start_s, "seconds": wall, "jitter_s": jitter_s, "holds": holds,
             "false_holds": sum(holds.values())}
 
 
@@ -463,7 +472,9 @@ def main(argv: list[str] | None = None) -> int:
               + (f"; {t.note}" if t.note else ""), flush=True)
     jitter = run_jitter(folder, args.jitter_s, args.jitter) if args.jitter_s > 0 else None
     if jitter is not None:
-        print(f"jitter {jitter['jitter_s']:.1f} s for {jitter['seconds']:.0f} s: holds {jitter['holds']} "
+        print(f"jitter {jitter['jitter_s']:.1f} s from the start: "
+              + (f"driving {jitter['start_s']:.0f} s after the launch" if jitter["started"] else "never started")
+              + f"; for {jitter['seconds']:.0f} s: holds {jitter['holds']} "
               f"(goal 0 false holds: {'met' if jitter['false_holds'] == 0 else 'NOT met'})")
     (folder / "fault_lab.json").write_text(json.dumps({"trials": [asdict(t) for t in trials], "jitter": jitter},
                                                       indent=1))
