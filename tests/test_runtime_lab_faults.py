@@ -189,7 +189,8 @@ def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resum
                  "the follower holding for its leader's missing postures")
     finally:
         leader.send_signal(signal.SIGCONT)
-    lab.wait(lambda: _csv_has(lab, "R2", "the leaders' postures are back"), 30.0,
+    # R2 says its leader's postures are back; or, suspended past lost_after_s, R1 made the server stop the group
+    lab.wait(lambda: _csv_has(lab, "R2", "the leaders' postures are back") or "robot R1 back" in _text(server), 30.0,
              "the follower seeing its leader's postures again, and still holding")
     lab.wait(lambda: lab.speeds()["R2"] == 0.0, 30.0, "the holding follower braked to a standstill")
     server.stdin.write("resume\n")
@@ -197,7 +198,8 @@ def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resum
     lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")
     lab.wait(lambda: _states_after_hold(lab, "R2")[-1:] == ["running"], 30.0, "the follower's log after the resume")
     states = _states_after_hold(lab, "R2")
-    assert set(states[:-1]) == {"holding"}, "from the hold until the resume, not one cycle ran"
+    assert set(states[:-1]) <= {"holding", "stopped"} and states[0] == "holding", \
+        "from the hold until the resume, not one cycle ran"
 
 
 def _states_after_hold(lab: Lab, robot: str) -> list[str]:
