@@ -55,7 +55,8 @@ def test_plan_commands_age_and_clock_shift():
 def test_program_plan_is_what_the_leader_will_apply_within_its_limits():
     core = LeaderCore("R1", TURN, P3DX_LIMITS, 0.1, resume_ramp_s=0.0)
     core.t0 = 100.0
-    plan = core.decide(100.0, 0.0, 0.0).plan
+    core.decide(100.0, 0.0, 0.0)
+    plan = core.plan()
     assert plan.t0 == pytest.approx(100.0) and plan.known and len(plan.v) == 25
     applied = [(core.decide(100.0 + 0.1 * k, 0.0, 0.0).v, None) for k in range(1, 25)]
     assert np.allclose(plan.v[1:], [a[0] for a in applied])
@@ -63,10 +64,12 @@ def test_program_plan_is_what_the_leader_will_apply_within_its_limits():
     assert max(np.abs(np.diff(plan.w))) <= P3DX_LIMITS.alpha_max * 0.1 + 1e-12
     teleop = LeaderCore("R1", None, P3DX_LIMITS, 0.1)
     teleop.t0 = 0.0
-    assert teleop.decide(1.0, 0.0, 0.0, mono=1.0).plan is None                       # no stream: no plan
+    teleop.decide(1.0, 0.0, 0.0, mono=1.0)
+    assert teleop.plan() is None                                                     # no stream: no plan
     teleop.teleop(1.0, 0.3, 0.2)
-    p = teleop.decide(1.05, 0.0, 0.0, mono=1.05).plan
-    assert not p.known and (p.v, p.w) == ((0.3,), (0.2,))
+    teleop.decide(1.05, 0.0, 0.0, mono=1.05)
+    p = teleop.plan()
+    assert p.t0 == 1.05 and not p.known and (p.v, p.w) == ((0.3,), (0.2,))
 
 
 def test_plan_message_roundtrip_and_validation():
@@ -104,19 +107,22 @@ def test_prediction_follows_a_turning_leaders_plan_and_ignores_a_stale_one():
     stale = {"R1": plan.shifted(-1.0)}
     states = {"R1": lead}
     a = ctl.step(0.0, Pose(0.0, 1.2, 0.0), states, plans=stale)
+    plan_a = ctl.plan()
     ctl.reset()
     b = ctl.step(0.0, Pose(0.0, 1.2, 0.0), states, plans={})
-    assert (a.v, a.w) == (b.v, b.w) and a.plan.v == b.plan.v
+    assert (a.v, a.w) == (b.v, b.w) and plan_a.v == ctl.plan().v
 
 
 def test_a_followers_plan_starts_with_its_command_and_stays_in_its_limits():
     ctl = FollowerController("R3", SWITCH.schedule, "fast")
     states = {r: RobotState(p) for r, p in SWITCH.robots.items()}
     cmd = ctl.step(0.0, SWITCH.robots["R3"], states, plans={})
-    assert cmd.plan.v[0] == pytest.approx(cmd.v) and cmd.plan.w[0] == pytest.approx(cmd.w)
-    assert len(cmd.plan.v) == 20 and max(abs(v) for v in cmd.plan.v) <= P3DX_LIMITS.v_max
-    assert max(np.abs(np.diff((0.0,) + cmd.plan.v))) <= P3DX_LIMITS.a_max * 0.1 + 1e-12
-    assert ctl.step(0.1, SWITCH.robots["R3"], states).plan is None                     # no team plans: none
+    plan = ctl.plan()
+    assert plan.v[0] == pytest.approx(cmd.v) and plan.w[0] == pytest.approx(cmd.w)
+    assert len(plan.v) == 20 and max(abs(v) for v in plan.v) <= P3DX_LIMITS.v_max
+    assert max(np.abs(np.diff((0.0,) + plan.v))) <= P3DX_LIMITS.a_max * 0.1 + 1e-12
+    ctl.step(0.1, SWITCH.robots["R3"], states)
+    assert ctl.plan() is None                                                          # no team plans: none
     vs, ws = closed_loop_commands([0.0, 0.0, 0.0], np.full(5, 0.15), np.zeros(5), Gains(1, 1, 1), dt=0.1)
     assert np.allclose(vs, 0.15) and np.allclose(ws, 0.0)                               # in formation: v_d
 
@@ -143,7 +149,8 @@ def test_a_followers_plan_predicts_what_it_then_does(switch_runs):
         t = res.t[k]
         states = {r: RobotState(Pose(*res.poses[r][k]), *res.commands[r][k - 1]) for r in res.poses}
         ctl.reset(*cmds[k - 1])
-        plan = ctl.step(t, Pose(*res.poses["R2"][k]), states, plans={}).plan
+        ctl.step(t, Pose(*res.poses["R2"][k]), states, plans={})
+        plan = ctl.plan()
         errs.append(np.abs(np.array(plan.v[:10]) - cmds[k:k + 10, 0]).mean())
         naive.append(np.abs(cmds[k - 1, 0] - cmds[k:k + 10, 0]).mean())
     assert np.mean(errs) < 0.02 and np.mean(errs) <= np.mean(naive) + 1e-9
@@ -160,3 +167,21 @@ def test_agents_publish_plans_on_the_bus_and_followers_use_them():
     r1 = [m for m in seen if m.sender == "R1"][-1].body
     assert r1["known"] and len(r1["v"]) == 25 and r1["v"][0] == pytest.approx(0.15, abs=1e-3)
     assert all(len(m.body["v"]) == 20 for m in seen if m.sender != "R1")
+
+
+@pytest.mark.parametrize("follower", ["R2", "R3"])
+def test_the_array_path_along_plans_is_the_team_roll_out(follower):
+    """planned_path (a few array operations) predicts what predict_team + desired_path do along the same plans."""
+    from rhlf.formation.team import desired_path, planned_path
+    sched = SWITCH.schedule
+    t = 20.0
+    states = {"R1": RobotState(Pose(3.5, 1.5, 0.2), 0.15, 0.05), "R2": RobotState(Pose(3.2, 2.7, 0.1), 0.2, 0.0)}
+    plans = {"R1": program_plan("R1", TURN, 0.5, 25, 0.1, P3DX_LIMITS, 0.15, 0.05).shifted(t - 0.5),
+             "R2": Plan("R2", t - 0.1, 0.1, tuple(np.linspace(0.2, 0.3, 20)), tuple(np.linspace(0.0, 0.1, 20)))}
+    fast = planned_path(sched, follower, t, states, plans, 20, 0.1, BearingFrame.LEADER, P3DX_LIMITS)
+    pred = predict_team(sched, t, states, sched.relation_at(follower, t).new.leaders, 20, 0.1, BearingFrame.LEADER,
+                        P3DX_LIMITS, plans=plans)
+    slow = desired_path(sched, follower, t, pred, 20, 0.1, BearingFrame.LEADER)
+    assert np.allclose(fast[2], slow[2], atol=1e-9)                                    # the increments
+    assert np.allclose(fast[0], slow[0], atol=2e-3) and np.allclose(fast[1], slow[1], atol=2e-3)
+    assert planned_path(sched, follower, 59.0, states, plans, 20, 0.1, BearingFrame.LEADER, P3DX_LIMITS) is None

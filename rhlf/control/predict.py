@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rhlf.control import predict_jit, reference
-from rhlf.control.law import Limits, saturate
+from rhlf.control.law import Limits
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
@@ -540,6 +540,7 @@ def closed_loop_commands(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, gains, *, d
     kx, kt, ky = gains.k_x, gains.k_theta, gains.k_y
     ex, ey, eth = float(e0[0]), float(e0[1]), float(e0[2])
     vp, wp = float(v_prev), float(w_prev)
+    dv, dw = (limits.a_max * dt, limits.alpha_max * dt) if limits is not None else (0.0, 0.0)
     n = len(vd_seq)
     vs, ws = np.empty(n), np.empty(n)
     for k in range(n):
@@ -547,8 +548,9 @@ def closed_loop_commands(e0, vd_seq: np.ndarray, wd_seq: np.ndarray, gains, *, d
         vd = float(vd_seq[k])
         v = vd * ce + kx * ex
         w = float(wd_seq[k]) + kt * eth + ky * vd * ey * (se / eth if eth != 0.0 else 1.0)
-        if limits is not None:
-            v, w, _ = saturate(v, w, vp, wp, dt, limits)
+        if limits is not None:              # law.saturate, inline
+            v = min(max(min(max(v, vp - dv), vp + dv), -limits.v_max), limits.v_max)
+            w = min(max(min(max(w, wp - dw), wp + dw), -limits.w_max), limits.w_max)
         vs[k], ws[k] = vp, wp = v, w
         h = w * (0.5 * dt)
         sh = math.sin(h)

@@ -35,7 +35,7 @@ from rhlf.control.gains import GainContext, GainPolicy, make_gain_policy
 from rhlf.control.geometry import BearingFrame, Pose
 from rhlf.formation.smoothing import PoseFilter, VELOCITY_STD, as_covariance
 from rhlf.formation.plan import Plan, usable_plans
-from rhlf.formation.team import desired_path, predict_team
+from rhlf.formation.team import desired_path, planned_path, predict_team
 from rhlf.control.predict import closed_loop_commands
 
 #: Bound on the differenced desired accelerations fed to the prediction (m/s², rad/s²).
@@ -66,13 +66,11 @@ class StepInfo:
 
 @dataclass(frozen=True)
 class Command:
-    """Velocity command (v m/s, w rad/s), the step's details, and the follower's cooperative plan (when the step
-    was given the team's plans)."""
+    """Velocity command (v m/s, w rad/s) and the step's details."""
 
     v: float
     w: float
     info: StepInfo
-    plan: Plan | None = None
 
 
 class FollowerController:
@@ -126,6 +124,7 @@ class FollowerController:
         self._v_prev, self._w_prev = v, w
         self._last: tuple[float, DesiredState, float] | None = None   # (t, desired, since)
         self._states: tuple[float, dict] | None = None                # (t, states) for leader accelerations
+        self._plan_inputs: tuple | None = None                         # what plan() needs from the last step
         self._filters.clear()
         self.guard.reset()
 
@@ -148,8 +147,8 @@ class FollowerController:
 
         ``plans``: the other robots' latest cooperative plans (:mod:`rhlf.formation.plan`, on the clock of t), or
         None when the team exchanges none. With them (an empty mapping included) the `fast` mode predicts its
-        leaders along the usable ones (the others at constant velocity) and the command carries this
-        follower's own plan (:attr:`Command.plan`).
+        leaders along the usable ones (the others at constant velocity), and :meth:`plan` then gives this
+        follower's own plan (computed only when asked for, so after the command has gone out).
         """
         raw = leaders
         if isinstance(own, RobotState):
@@ -180,17 +179,21 @@ class FollowerController:
         decision = self.policy.select(ctx)
         v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
         v, w, sat = saturate(v_raw, w_raw, self._v_prev, self._w_prev, self.dt, self.limits)
-        plan = None if plans is None else self._own_plan(t, ctx, decision.gains, path)
+        self._plan_inputs = None if plans is None else (t, ctx, decision.gains, path)
         self._v_prev, self._w_prev = v, w
         self._last = (t, ds, active.since)
         info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
                         decision.predicted_cost, decision.decision_time_s + t_pred, changed,
                         self.guard.fallback_leader)
-        return Command(v, w, info, plan)
+        return Command(v, w, info)
 
-    def _own_plan(self, t: float, ctx: GainContext, gains: Gains, path: tuple | None) -> Plan:
-        """This follower's plan: the commands of its law with the chosen gains along the desired path it
-        predicted (from its leaders' plans where it had them; else its desired motion extrapolated)."""
+    def plan(self) -> Plan | None:
+        """This follower's plan after the last :meth:`step` that was given the team's plans (else None): the
+        commands of its law with the chosen gains along the desired path it predicted (from its leaders' plans
+        where it had them; else its desired motion extrapolated), starting with the command of that step."""
+        if self._plan_inputs is None:
+            return None
+        t, ctx, gains, path = self._plan_inputs
         if path is not None:
             vd, wd, inc = path
             pdt = self.policy.pred_dt(self.dt)
@@ -221,20 +224,25 @@ class FollowerController:
         """Desired path over the policy's horizon from a roll-out of the team (see :mod:`rhlf.formation.team`),
         the robots with a usable plan along it."""
         n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
+        last, self._states = self._states, (t, leaders)
+        guarded = active if self.guard.fallback_leader is not None else None
+        if plans:
+            fast = planned_path(self.schedule, self.name, t, leaders, plans, n, pdt, self.bearing, self.limits,
+                                guarded, self.leader_limits)
+            if fast is not None:
+                return fast
         rates = {}
-        if self._states is not None and t > self._states[0] and getattr(self.policy, "predict_leader", False):
-            span = t - self._states[0]
+        if last is not None and t > last[0] and getattr(self.policy, "predict_leader", False):
+            span = t - last[0]
             for r, st in leaders.items():
-                old = self._states[1].get(r)
+                old = last[1].get(r)
                 if old is not None:
                     lim = self.leader_limits.get(r, self.limits)
                     a, al = lim.a_max, lim.alpha_max
                     rates[r] = (min(max((st.v - old.v) / span, -a), a), min(max((st.w - old.w) / span, -al), al))
-        self._states = (t, dict(leaders))
         needed = active.new.leaders + (active.old.leaders if active.old is not None else ())
         predicted = predict_team(self.schedule, t, leaders, needed, n, pdt, self.bearing, self.limits,
                                  rates=rates, robot_limits=self.leader_limits, plans=plans)
         if not all(r in predicted for r in needed):
             return None
-        guarded = active if self.guard.fallback_leader is not None else None
         return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing, guarded)

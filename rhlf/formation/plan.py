@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
+import numpy as np
+
 from rhlf.control.law import Limits, saturate
 from rhlf.formation.leader import LeaderProgram
 
@@ -52,6 +54,7 @@ class Plan:
                              f"({len(self.v)}, {len(self.w)})")
         if not self.dt > 0.0:
             raise ValueError(f"plan of {self.robot}: dt must be > 0 s, got {self.dt!r}")
+        object.__setattr__(self, "_arrays", (np.asarray(self.v, float), np.asarray(self.w, float)))
 
     @property
     def end(self) -> float:
@@ -62,6 +65,17 @@ class Plan:
         """(v, ω) planned at time t (s): the first command before t0, the last one after the end."""
         k = min(max(int(math.floor((t - self.t0) / self.dt + 1e-9)), 0), len(self.v) - 1)
         return self.v[k], self.w[k]
+
+    def commands(self, t: float, n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(v, ω) arrays (n,) planned at t + k·dt, k = 0..n-1 (s), as :meth:`command` gives them."""
+        va, wa = self._arrays
+        if dt == self.dt:
+            i0 = int(math.floor((t - self.t0) / self.dt + 1e-9))
+            idx = np.arange(i0, i0 + n)
+        else:
+            idx = np.floor((t + np.arange(n) * dt - self.t0) / self.dt + 1e-9).astype(int)
+        np.clip(idx, 0, len(va) - 1, out=idx)
+        return va[idx], wa[idx]
 
     def usable(self, t: float, max_age_s: float = PLAN_MAX_AGE_S) -> bool:
         """Whether a follower at time t (s) predicts along this plan: made at most ``max_age_s`` ago and, when

@@ -20,7 +20,7 @@ import numpy as np
 
 from rhlf.control.law import Gains, Limits, arc_step, control_law, saturate, tracking_error
 from rhlf.formation.desired import DesiredState, RobotState, desired_state
-from rhlf.formation.graph import ActiveRelation, Schedule
+from rhlf.formation.graph import ActiveRelation, Relation, Sbos, Schedule
 from rhlf.formation.plan import Plan
 from rhlf.control.geometry import BearingFrame, wrap_angle
 
@@ -120,3 +120,81 @@ def desired_path(schedule: Schedule, follower: str, t: float, predicted: Mapping
         dx, dy = b.x - a.x, b.y - a.y
         inc[k] = (c * dx + s * dy, -s * dx + c * dy, wrap_angle(b.theta - a.theta))
     return vd, wd, inc
+
+
+def relation_poses(rel: Relation, poses: Mapping[str, tuple], frame: BearingFrame, strict: bool = False) -> tuple | None:
+    """Desired (x, y, θ) arrays of one relation from arrays of the leaders' (x, y, θ) (m, rad): eq. 2 for SBOS,
+    the circles' intersection on the relation's side for SSOS (where they do not meet, the point on the line
+    through the leaders at the distance from leader j the geometry gives; ``strict``: None instead)."""
+    if isinstance(rel, Sbos):
+        x, y, th = poses[rel.leader]
+        bearing = rel.psi + (th if frame is BearingFrame.LEADER else 0.0)
+        return x + rel.l * np.cos(bearing), y + rel.l * np.sin(bearing), th + rel.beta
+    (xj, yj, thj), (xk, yk, _) = poses[rel.leaders[0]], poses[rel.leaders[1]]
+    l1, l2 = rel.l
+    dx, dy = xk - xj, yk - yj
+    d = np.maximum(np.hypot(dx, dy), 1e-9)
+    ux, uy = dx / d, dy / d
+    a = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
+    h2 = l1 * l1 - a * a
+    if strict and np.any(h2 <= 0.0):
+        return None
+    h = np.sqrt(np.maximum(h2, 0.0))
+    s = rel.side.sign
+    return xj + a * ux - s * h * uy, yj + a * uy + s * h * ux, thj + rel.beta
+
+
+def _plan_track(st: RobotState, plan: Plan, t: float, n: int, dt: float, lim: Limits) -> tuple:
+    """(x, y, θ) arrays (n + 1,) of a robot along its plan from its state at t (s): the planned command of each
+    period (an admissible plan as it is; a current command only, the ramp towards it within the limits)."""
+    if plan.known:
+        v, w = plan.commands(t, n, dt)
+    else:
+        ramp = np.arange(1, n + 1) * dt
+        v = st.v + np.clip(plan.v[0] - st.v, -lim.a_max * ramp, lim.a_max * ramp)
+        w = st.w + np.clip(plan.w[0] - st.w, -lim.alpha_max * ramp, lim.alpha_max * ramp)
+        np.clip(v, -lim.v_max, lim.v_max, out=v)
+        np.clip(w, -lim.w_max, lim.w_max, out=w)
+    h = (0.5 * dt) * w
+    th = np.empty(n + 1)
+    th[0] = 0.0
+    np.cumsum(h + h, out=th[1:])
+    th += st.pose.theta
+    step = (dt * v) * np.sinc(h / math.pi) * np.exp(1j * (th[:-1] + h))     # chords along the arcs
+    z = np.empty(n + 1, complex)
+    z[0] = 0.0
+    np.cumsum(step, out=z[1:])
+    z += complex(st.pose.x, st.pose.y)
+    return z.real, z.imag, th
+
+
+def planned_path(schedule: Schedule, follower: str, t: float, states: Mapping[str, RobotState],
+                 plans: Mapping[str, Plan], n: int, dt: float, bearing: BearingFrame, limits: Limits,
+                 active: ActiveRelation | None = None,
+                 robot_limits: Mapping[str, Limits] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`desired_path` in a few array operations, when it applies (else None): one relation over the whole
+    horizon (no switch or blend in it; ``active``, the SSOS fallback, if given) and every leader of it with a
+    usable plan, and for SSOS circles that meet all along. v_d and ω_d per period are those of the arcs the
+    increments describe."""
+    rel = active if active is not None else schedule.relation_at(follower, t)
+    if rel.old is not None or schedule.index_at(t) != schedule.index_at(t + n * dt):
+        return None
+    if active is None and schedule.relation_at(follower, t + n * dt).old is not None:
+        return None
+    if not all(r in plans and r in states for r in rel.new.leaders):
+        return None
+    own = robot_limits or {}
+    tracks = {r: _plan_track(states[r], plans[r], t, n, dt, own.get(r, limits)) for r in rel.new.leaders}
+    xyth = relation_poses(rel.new, tracks, bearing, strict=True)
+    if xyth is None:
+        return None
+    x, y, th = xyth
+    c, s = np.cos(th[:-1]), np.sin(th[:-1])
+    dx, dy = np.diff(x), np.diff(y)
+    dth = np.diff(th)
+    dth = np.arctan2(np.sin(dth), np.cos(dth))
+    inc = np.column_stack((c * dx + s * dy, -s * dx + c * dy, dth))
+    h = 0.5 * dth
+    sinc = np.where(h != 0.0, np.sin(h) / np.where(h != 0.0, h, 1.0), 1.0)
+    vd = (inc[:, 0] * np.cos(h) + inc[:, 1] * np.sin(h)) / (dt * sinc)
+    return vd, dth / dt, inc

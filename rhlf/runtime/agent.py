@@ -552,8 +552,9 @@ class RobotAgent:
         self.latencies_s.append(latency)
         if own is not None:        # after the command: the team's news must not delay this robot's command
             self._publish_posture(t_team, est, sip, d.state)
-        if d.plan is not None:
-            self._publish_plan(d.plan)
+        plan = self.core.plan() if d.state == "running" else None
+        if plan is not None:
+            self._publish_plan(plan)
         self._set_state(d.state, d.reason)
         self._report_preflight()
         row = self._log(t_team, own, sip, d, latency)

@@ -55,8 +55,6 @@ class Decision:
     row: dict = field(default_factory=dict)
     latch: bool = False
     """This cycle latched a hold that only a resume ends (the agent pauses the schedule)."""
-    plan: Plan | None = None
-    """The robot's cooperative plan on the team clock, to publish (None: none this cycle)."""
 
 
 class FollowerCore:
@@ -90,6 +88,7 @@ class FollowerCore:
         self._data_hold = False
         self._problem_since: float | None = None
         self.latch_after_s = LATCH_AFTER_S
+        self._tracking = False
         self._last_cmd = (0.0, 0.0)
 
     @property
@@ -152,10 +151,18 @@ class FollowerCore:
                "k_x": i.gains.k_x, "k_theta": i.gains.k_theta, "k_y": i.gains.k_y, "x_d": i.desired.x,
                "y_d": i.desired.y, "theta_d": i.desired.theta, "v_d": i.v_d, "w_d": i.w_d,
                "decision_time_s": i.decision_time_s}
-        return Decision(cmd.v, cmd.w, "running", "", row, plan=cmd.plan.shifted(self.t0) if cmd.plan else None)
+        self._tracking = True
+        return Decision(cmd.v, cmd.w, "running", "", row)
+
+    def plan(self) -> Plan | None:
+        """The cooperative plan of the last cycle on the team clock (None unless it tracked), to publish after
+        the command went out."""
+        plan = self.controller.plan() if self._tracking else None
+        return plan.shifted(self.t0) if plan is not None else None
 
     def _hold(self, state: str, reason: str) -> Decision:
         self._holding = True
+        self._tracking = False
         self._last_cmd = (0.0, 0.0)
         return Decision(0.0, 0.0, state, reason)
 
@@ -195,6 +202,7 @@ class LeaderCore:
         self._prev = (0.0, 0.0)
         self._ramp_start: float | None = None
         self._ramp_pending = False
+        self._plan_inputs: tuple | None = None
 
     def teleop(self, arrival: float, v: float, w: float) -> None:
         """A teleoperation sample (m/s, rad/s) that arrived at ``arrival`` (s, the agent's monotonic clock)."""
@@ -231,11 +239,10 @@ class LeaderCore:
             self._prev = (v_meas, w_meas)
             return Decision(0.0, 0.0, "waiting", "waiting for the group server's start")
         ts = t - self.t0
-        state, reason, prev, plan = "running", "", self._prev, None
+        state, reason, prev = "running", "", self._prev
         if self.program is None:
             v, w, state, reason = self._teleop_command(t if mono is None else mono)
-            if state == "running":
-                plan = current_plan(self.name, t, self.dt, v, w)
+            self._plan_inputs = (t, v, w) if state == "running" else None
         else:
             if ts > self.end_s + 1e-9:
                 self.stopped_reason = f"trajectory finished at {self.end_s:g} s"
@@ -244,11 +251,22 @@ class LeaderCore:
             v, w = self.program.command(ts)
             k = self._ramp(t)
             v, w = k * v, k * w
-            plan = program_plan(self.name, self.program, ts, int(round(LEADER_PLAN_S / self.dt)), self.dt,
-                                self.limits, *prev, scale=k).shifted(self.t0)
+            self._plan_inputs = (ts, prev, k)
         v, w, _ = saturate(v, w, *self._prev, self.dt, self.limits)
         self._prev = (v, w)
-        return Decision(v, w, state, reason, plan=plan)
+        return Decision(v, w, state, reason)
+
+    def plan(self) -> Plan | None:
+        """The cooperative plan of the last cycle on the team clock (None when it did not drive): the program's
+        next commands saturated from the command before it, or a teleoperated leader's current command."""
+        inputs, self._plan_inputs = self._plan_inputs, None
+        if inputs is None:
+            return None
+        if self.program is None:
+            return current_plan(self.name, *inputs[:1], self.dt, *inputs[1:])
+        ts, prev, k = inputs
+        return program_plan(self.name, self.program, ts, int(round(LEADER_PLAN_S / self.dt)), self.dt, self.limits,
+                            *prev, scale=k).shifted(self.t0)
 
     def stop(self, reason: str, state: str = "stopped") -> None:
         """Stop (until :meth:`resume`), reporting ``state``."""

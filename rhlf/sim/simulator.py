@@ -224,8 +224,9 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
             cmd = ctl[f].step(t, own, states) if heard is None else ctl[f].step(t, own, states, plans=heard)
             logs[f].add(cmd)
             new_vel[f] = (cmd.v, cmd.w)
-            if published is not None and cmd.plan is not None:
-                published[f] = cmd.plan
+            plan = ctl[f].plan() if published is not None and hasattr(ctl[f], "plan") else None
+            if plan is not None:
+                published[f] = plan
         v0, w0 = scenario.leader.command(t)
         v, w, _ = saturate(v0, w0, *vel[gl], dt, limits)
         new_vel[gl] = (v, w)
