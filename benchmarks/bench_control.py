@@ -3,6 +3,7 @@
 Run:  python benchmarks/bench_control.py            (about ten minutes on 2 cores)
       python benchmarks/bench_control.py --json out.json
       python benchmarks/bench_control.py --noise-only   (sections 6 and 7, about a minute)
+      python benchmarks/bench_control.py --plans-only   (sections 8 and 9)
 
 Prints, in one run:
 1. time per gain decision over every decision of whole runs (median, p99): `paper` vectorised, `fast`, the
@@ -16,7 +17,11 @@ Prints, in one run:
 6. the steady formation error when the controllers see noisy pose estimates (seeded), with their covariance
    and without it;
 7. settling under estimate noise: the worst follower's settling per phase with noisy estimates (and their
-   covariance) against the same run on true poses, and the gain decision's time over every decision of it.
+   covariance) against the same run on true poses, and the gain decision's time over every decision of it;
+8. cooperative plans: `fast` per phase without plans, with them, and with a teleoperated leader's plan (its
+   current command only), beside the best constant gains of the law per phase and the NMPC; the decision time
+   with plans over every decision; the bytes per second the plan messages add per robot;
+9. the minimum-time yardstick (rhlf/sim/min_time.py) per phase beside those figures.
 Nothing here is asserted by the tests.
 """
 from __future__ import annotations
@@ -431,23 +436,154 @@ def noisy_settling_section(report):
     report["noisy_settling"] = out
 
 
+def _per_phase(res):
+    """Worst follower's settling of the logged ‖e‖ < 0.05 per phase (s after its start; None: never)."""
+    m = res.metrics()
+    return [None if any(f.phases[i].t_e is None for f in m.values()) else max(f.phases[i].t_e for f in m.values())
+            for i in range(len(res.scenario.phases))]
+
+
+#: The constant gains (k_x, k_y, k_θ) of the fast law tried per phase in section 8 (around section 3's best).
+PHASE_GRID = tuple(itertools.product((0.5, 0.8, 1.2), (8, 16, 32, 64), (1.0, 1.5, 2.5)))
+
+
+def _plan_traffic(res, codec=None):
+    """Bytes of the plan and posture messages the run's robots would publish (mean per message, per robot)."""
+    from rhlf.runtime.messages import Codec, Message, plan_body, posture_body
+    codec = codec or Codec()
+    out = {}
+    for name, log in res.logs.items():
+        plans = getattr(log, "plans", None)
+        if not plans:
+            continue
+        sizes = [len(codec.encode(Message("plan", name, 10_000 + k, p.t0,
+                                          plan_body(name, p.t0, p.dt, p.v, p.w, p.known))))
+                 for k, p in enumerate(plans)]
+        pose = res.poses[name][-1]
+        posture = len(codec.encode(Message("posture", name, 10_000, 100.0, posture_body(
+            name, 100.0, *pose, 0.15, 0.0, "running", (0.01, 0.01, 0.02), [0.75, 1.745, 0.3, 1.745]))))
+        out[name] = {"plan_bytes": float(np.mean(sizes)), "posture_bytes": posture,
+                     "plan_bytes_per_s": float(np.mean(sizes)) / res.scenario.dt}
+    from rhlf.formation.plan import LEADER_PLAN_S, program_plan
+    s = res.scenario
+    gl, dt = s.group_leader, s.dt
+    p = program_plan(gl, s.leader, 10.0, int(round(LEADER_PLAN_S / dt)), dt, P3DX_LIMITS, 0.15, 0.0)
+    size = len(codec.encode(Message("plan", gl, 10_000, 1.797e9, plan_body(gl, 1.797e9, p.dt, p.v, p.w))))
+    out[gl] = {"plan_bytes": float(size), "posture_bytes": None, "plan_bytes_per_s": size / dt}
+    return out
+
+
+def plans_section(report):
+    """`fast` with and without cooperative plans (and with a teleoperated leader's plan), per phase, beside the best
+    constant gains of the law per phase and the NMPC; the decision time with plans; the bus traffic plans add."""
+    print("\n== 8. cooperative plans: worst follower's ‖e‖ < 0.05 per phase (s after its start) ==")
+    out = {}
+    for sc in GOAL_SCENARIOS:
+        s = load_scenario(sc)
+        dur = s.phases[-1].t1
+        row = {}
+        cpu = []
+
+        def timed(name, scn, lim, fr, sink=cpu):
+            return FollowerController(name, scn.schedule, CpuTimed(FastGains(limits=lim), sink), lim, fr, scn.dt)
+        row["fast"] = _per_phase(simulate(s, "fast", duration=dur))
+        res = simulate(s, "fast", duration=dur, controllers=timed, plans=True)
+        row["fast+plans"] = _per_phase(res)
+        row["fast+plans, teleop"] = _per_phase(simulate(s, "fast", duration=dur, plans=True, teleop=True))
+        wall = res.decision_times()
+        true = phase_settling(res)
+        noisy = [phase_settling(simulate(s, "fast", duration=dur, pose_noise=NOISE, seed=k, plans=True))
+                 for k in (3,) + NOISE_SEEDS]
+        row["fast+plans, noisy (worst seed)"] = [None if any(o[i] is None for o in noisy) else max(o[i] for o in noisy)
+                                                 for i in range(len(true))]
+        noisy_ratio = [max(math.inf if o[i] is None else o[i] / true[i] for o in noisy) if true[i] else None
+                       for i in range(len(true))]
+        best = [None] * len(s.phases)
+        for kx, ky, kt in PHASE_GRID:
+            ts = _per_phase(simulate(s, "constant", duration=dur,
+                                     controllers=factory(lambda lim, g=Gains(kx, kt, ky): ConstantGains(g))))
+            best = [b if t is None or (b is not None and b[0] <= t) else (t, kx, ky, kt) for b, t in zip(best, ts)]
+        row["best constant"] = [None if b is None else b[0] for b in best]
+        nm = report.get("runs", {}).get(f"{sc}/nmpc")
+        if nm is not None:
+            f = nm["followers"].values()
+            row["nmpc"] = [max(x["phases"][i]["t_e"] for x in f) if all(x["phases"][i]["t_e"] is not None for x in f)
+                           else None for i in range(len(s.phases))]
+        else:
+            row["nmpc"] = _per_phase(simulate(s, "nmpc", duration=dur, controllers=nmpc_factory))
+        out[sc] = {"phases": [p.name for p in s.phases], "settling": row,
+                   "best_constant_gains": [None if b is None else b[1:] for b in best],
+                   "decision_wall_ms": _times(wall), "decision_cpu_ms": _times(cpu),
+                   "traffic": _plan_traffic(res), "noisy_over_true_worst_seed": noisy_ratio,
+                   "noisy_seeds": (3,) + NOISE_SEEDS}
+        for k, v in row.items():
+            print(f"  {sc:<9} {k:<19} " + ", ".join(f"{p.name} {_f(t)}" for p, t in zip(s.phases, v)))
+        print(f"  {sc:<9} noisy / true poses with plans, worst of seeds {(3,) + NOISE_SEEDS}: "
+              + ", ".join(f"{p.name} {r:.2f}x" for p, r in zip(s.phases, noisy_ratio) if r is not None))
+        d, c = out[sc]["decision_wall_ms"], out[sc]["decision_cpu_ms"]
+        print(f"  {sc:<9} fast+plans decision over all {d['n']}: median / p99 {d['median']:.3f} / {d['p99']:.3f} ms "
+              f"wall, {c['median']:.3f} / {c['p99']:.3f} ms CPU")
+        for name, tr in out[sc]["traffic"].items():
+            print(f"  {sc:<9} {name} plan message {tr['plan_bytes']:.0f} B (posture {tr['posture_bytes'] or '-'} B): "
+                  f"{tr['plan_bytes_per_s']:.0f} B/s at 10 Hz")
+    report["plans"] = out
+
+
+def min_time_section(report):
+    """The minimum-time yardstick per phase (:mod:`rhlf.sim.min_time`), beside section 8's figures."""
+    from rhlf.sim.min_time import PhaseProblem, min_time_phase
+    print("\n== 9. minimum-time yardstick: the best verified admissible command sequence per phase (an upper bound "
+          "on the true minimum), s after the phase start ==")
+    out = {}
+    for sc in GOAL_SCENARIOS:
+        s = load_scenario(sc)
+        fast = simulate(s, "fast", duration=s.phases[-1].t1, plans=True)
+        for i, p in enumerate(s.phases):
+            k0 = int(round(p.t0 / s.dt))
+            start = {r: RobotState(Pose(*fast.poses[r][k0]), *(fast.commands[r][k0 - 1] if k0 else (0.0, 0.0)))
+                     for r in s.robots}
+            prob = PhaseProblem(s, p.t0, p.t1, start)
+            upper = prob.verify({f: np.zeros((0, 2)) for f in s.followers})
+            r = min_time_phase(prob, p.name, upper_s=upper, warm={f: fast.commands[f][k0:] for f in s.followers},
+                               budget_s=90.0)
+            row = report.get("plans", {}).get(sc, {}).get("settling", {})
+            others = {k: v[i] for k, v in row.items()}
+            ratio = (others.get("fast+plans") / r.t_settle) if r.t_settle and others.get("fast+plans") else None
+            out[f"{sc}/{p.name}"] = {"min_time": r.t_settle, "solves": r.solves, "tried": r.tried,
+                                     "wall_s": r.wall_s, "fast_restarted": upper, "others": others,
+                                     "fast_plans_over_min_time": ratio}
+            print(f"  {sc:<9} {p.name:<11} min-time {_f(r.t_settle)} ({r.solves} solves, {r.wall_s:.0f} s)  "
+                  + "  ".join(f"{k} {_f(v)}" for k, v in others.items())
+                  + (f"  fast+plans / min-time {ratio:.2f}x" if ratio else ""))
+    report["min_time"] = out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="also write the figures to this JSON file")
     ap.add_argument("--no-robustness", action="store_true", help="skip section 5")
     ap.add_argument("--noise-only", action="store_true", help="only sections 6 and 7 (estimate noise)")
+    ap.add_argument("--plans-only", action="store_true",
+                    help="only sections 8 and 9 (cooperative plans, minimum-time yardstick; about ten minutes)")
     args = ap.parse_args(argv)
     report = {}
     t0 = time.perf_counter()
-    if not args.noise_only:
+    if args.plans_only:
+        plans_section(report)
+        min_time_section(report)
+    elif not args.noise_only:
         timing_section(report)
         metrics_section(report)
         grid_section(report)
         goals_section(report)
         if not args.no_robustness:
             robustness_section(report)
-    noise_section(report)
-    noisy_settling_section(report)
+    if not args.plans_only:
+        noise_section(report)
+        noisy_settling_section(report)
+    if not (args.plans_only or args.noise_only):
+        plans_section(report)
+        min_time_section(report)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:

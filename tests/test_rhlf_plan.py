@@ -170,9 +170,15 @@ def test_agents_publish_plans_on_the_bus_and_followers_use_them():
 
 
 @pytest.mark.parametrize("follower", ["R2", "R3"])
-def test_the_array_path_along_plans_is_the_team_roll_out(follower):
-    """planned_path (a few array operations) predicts what predict_team + desired_path do along the same plans."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_array_path_along_plans_is_the_team_roll_out(follower, compiled, monkeypatch):
+    """planned_path (compiled, or a few array operations) predicts what predict_team + desired_path do along the
+    same plans."""
+    from rhlf.control import predict_jit
     from rhlf.formation.team import desired_path, planned_path
+    if compiled and not predict_jit.AVAILABLE:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(predict_jit, "AVAILABLE", compiled)
     sched = SWITCH.schedule
     t = 20.0
     states = {"R1": RobotState(Pose(3.5, 1.5, 0.2), 0.15, 0.05), "R2": RobotState(Pose(3.2, 2.7, 0.1), 0.2, 0.0)}

@@ -81,3 +81,65 @@ def kernel_inputs(limits, dt: float) -> np.ndarray:
     if limits is None:
         return np.empty(0)
     return np.array([limits.v_max, limits.w_max, limits.a_max * dt, limits.alpha_max * dt], float)
+
+
+def _planned_path(x0, y0, th0, v, w, dt, kind, p, vd, wd, inc):
+    """The desired path of :func:`rhlf.formation.team.planned_path` into vd, wd (n,) and inc (n, 3); False where
+    SSOS circles do not meet (the caller then takes the team roll-out).
+
+    x0, y0, th0: (L,) leaders' poses now; v, w: (L, n) their commands per period; kind 0: SBOS with
+    p = (l, ψ, β, leader frame 1/0); kind 1: SSOS with p = (l_ij, l_ik, side sign, β)."""
+    n = v.shape[1]
+    nl = x0.shape[0]
+    xs = x0.copy()
+    ys = y0.copy()
+    ts = th0.copy()
+    px = py = pt = 0.0
+    for k in range(n + 1):
+        if kind == 0:
+            b = p[1] + (ts[0] if p[3] > 0.5 else 0.0)
+            qx, qy, qt = xs[0] + p[0] * math.cos(b), ys[0] + p[0] * math.sin(b), ts[0] + p[2]
+        else:
+            dx, dy = xs[1] - xs[0], ys[1] - ys[0]
+            d = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+            ux, uy = dx / d, dy / d
+            a = (p[0] * p[0] - p[1] * p[1] + d * d) / (2.0 * d)
+            h2 = p[0] * p[0] - a * a
+            if h2 <= 0.0:
+                return False
+            h = math.sqrt(h2)
+            qx, qy, qt = xs[0] + a * ux - p[2] * h * uy, ys[0] + a * uy + p[2] * h * ux, ts[0] + p[3]
+        if k > 0:
+            c, s = math.cos(pt), math.sin(pt)
+            ddx, ddy = qx - px, qy - py
+            dth = math.atan2(math.sin(qt - pt), math.cos(qt - pt))
+            ix, iy = c * ddx + s * ddy, -s * ddx + c * ddy
+            inc[k - 1, 0], inc[k - 1, 1], inc[k - 1, 2] = ix, iy, dth
+            hh = 0.5 * dth
+            sinc = math.sin(hh) / hh if hh != 0.0 else 1.0
+            vd[k - 1] = (ix * math.cos(hh) + iy * math.sin(hh)) / (dt * sinc)
+            wd[k - 1] = dth / dt
+        px, py, pt = qx, qy, qt
+        if k == n:
+            break
+        for j in range(nl):
+            hh = 0.5 * w[j, k] * dt
+            chord = v[j, k] * dt * (math.sin(hh) / hh if hh != 0.0 else 1.0)
+            xs[j] += chord * math.cos(ts[j] + hh)
+            ys[j] += chord * math.sin(ts[j] + hh)
+            ts[j] += 2.0 * hh
+    return True
+
+
+_PATH_SIGNATURE = ("b1(f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8, i8, f8[::1], f8[::1], f8[::1], "
+                   "f8[:, ::1])")
+_compiled_path: Callable | None = None
+
+
+def path_kernel() -> Callable:
+    """The compiled :func:`_planned_path` (raises ImportError without numba)."""
+    global _compiled_path
+    if _compiled_path is None:
+        import numba
+        _compiled_path = numba.njit(_PATH_SIGNATURE, cache=True, error_model="numpy")(_planned_path)
+    return _compiled_path

@@ -18,6 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from rhlf.control import predict_jit
 from rhlf.control.law import Gains, Limits, arc_step, control_law, saturate, tracking_error
 from rhlf.formation.desired import DesiredState, RobotState, desired_state
 from rhlf.formation.graph import ActiveRelation, Relation, Sbos, Schedule
@@ -184,6 +185,8 @@ def planned_path(schedule: Schedule, follower: str, t: float, states: Mapping[st
     if not all(r in plans and r in states for r in rel.new.leaders):
         return None
     own = robot_limits or {}
+    if predict_jit.AVAILABLE:
+        return _planned_path_compiled(rel.new, states, plans, t, n, dt, bearing, own, limits)
     tracks = {r: _plan_track(states[r], plans[r], t, n, dt, own.get(r, limits)) for r in rel.new.leaders}
     xyth = relation_poses(rel.new, tracks, bearing, strict=True)
     if xyth is None:
@@ -198,3 +201,32 @@ def planned_path(schedule: Schedule, follower: str, t: float, states: Mapping[st
     sinc = np.where(h != 0.0, np.sin(h) / np.where(h != 0.0, h, 1.0), 1.0)
     vd = (inc[:, 0] * np.cos(h) + inc[:, 1] * np.sin(h)) / (dt * sinc)
     return vd, dth / dt, inc
+
+
+def _plan_commands(st: RobotState, plan: Plan, t: float, n: int, dt: float, lim: Limits) -> tuple:
+    """The (v, ω) arrays (n,) a robot is predicted to apply along its plan (see :func:`_plan_track`)."""
+    if plan.known:
+        return plan.commands(t, n, dt)
+    ramp = np.arange(1, n + 1) * dt
+    v = st.v + np.clip(plan.v[0] - st.v, -lim.a_max * ramp, lim.a_max * ramp)
+    w = st.w + np.clip(plan.w[0] - st.w, -lim.alpha_max * ramp, lim.alpha_max * ramp)
+    return np.clip(v, -lim.v_max, lim.v_max), np.clip(w, -lim.w_max, lim.w_max)
+
+
+def _planned_path_compiled(rel: Relation, states, plans, t, n, dt, bearing, own, limits):
+    """:func:`planned_path` by the compiled kernel of :mod:`rhlf.control.predict_jit` (the same formulas, in order)."""
+    names = rel.leaders
+    cmds = [_plan_commands(states[r], plans[r], t, n, dt, own.get(r, limits)) for r in names]
+    v = np.array([c[0] for c in cmds])
+    w = np.array([c[1] for c in cmds])
+    x0 = np.array([states[r].pose.x for r in names])
+    y0 = np.array([states[r].pose.y for r in names])
+    th0 = np.array([states[r].pose.theta for r in names])
+    if isinstance(rel, Sbos):
+        kind, p = 0, np.array([rel.l, rel.psi, rel.beta, 1.0 if bearing is BearingFrame.LEADER else 0.0])
+    else:
+        kind, p = 1, np.array([rel.l[0], rel.l[1], rel.side.sign, rel.beta])
+    vd, wd, inc = np.empty(n), np.empty(n), np.empty((n, 3))
+    if not predict_jit.path_kernel()(x0, y0, th0, v, w, float(dt), kind, p, vd, wd, inc):
+        return None
+    return vd, wd, inc

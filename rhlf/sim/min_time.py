@@ -6,18 +6,18 @@ the threshold (0.05, θ in rad) until the phase ends, over every command sequenc
 (|v| ≤ v_max, |ω| ≤ ω_max, |Δv| ≤ a_max·δ, |Δω| ≤ α_max·δ per period δ). ‖e‖ does not depend on the robot's
 heading frame: ‖e‖² = |p_d − p|² + wrap(θ_d − θ)².
 
-Method (:func:`min_time_phase`): direct multiple-start optimisation. The followers' commands are parametrised
-by their accelerations, constant over blocks of a few periods and bounded by the limits (box bounds), the
-velocities clipped to their limits; a rollout of all followers together (a follower's desired posture depends
-on its leaders' motion, so R2 and R3 are optimised jointly) gives ‖e‖ at every period. For a target T the cost
-is the squared excess of ‖e‖² over (0.9 · threshold)² from T to T + ``hold_s`` (and a small multiple of ‖e‖²
-before T, which leads the optimiser towards the formation), minimised by scipy's L-BFGS-B
-from several starts (holding the current velocities, the previous feasible solution compressed in time, and
-seeded random sequences), gradients by one vectorised batch of forward differences. T is found by bisection
-over the feasible targets. A candidate only counts when it is verified: after its commands end, the followers
-continue under the feedback law (`fast`, the same controller as the runtime) until the phase ends, and the
-settling time of the whole trajectory by the metric of docs/control.md is the figure. So the result is an
-admissible command sequence's settling time: an upper bound on the true minimum, an estimate of it.
+Method (:func:`min_time_phase`): direct multiple-start optimisation. The followers' commands over the whole
+phase are parametrised by their accelerations, constant over blocks of five periods (0.5 s) and bounded by the
+limits (box bounds), the velocities clipped to their limits; a roll-out of all followers together (a follower's
+desired posture depends on its leaders' motion, so R2 and R3 are optimised jointly; the same exact arcs as the
+simulator, compiled by numba where installed) gives ‖e‖ at every period. For a target T the cost is the
+squared excess of ‖e‖² over (0.8 · threshold)² from T to the phase's end, plus a small multiple of ‖e‖² before
+T (it leads the optimiser towards the formation) and a larger one after T (towards the formation itself),
+minimised by scipy's L-BFGS-B from several starts (the best sequence so far compressed in time, holding the
+current velocities, a feedback run's commands), gradients by one batch of forward differences. T is found by
+bisection. The figure is the settling time, by the metric of docs/control.md, of the best sequence found: the
+settling of an admissible command sequence, so an upper bound on the true minimum and an estimate of it (the
+optimiser may miss better sequences; the blocks of 0.5 s exclude some).
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from rhlf.control.law import Limits, P3DX_LIMITS, arc_step, saturate
 from rhlf.formation.desired import RobotState
 from rhlf.formation.follower import FollowerController
 from rhlf.formation.graph import Sbos
+from rhlf.formation.team import relation_poses
 from rhlf.formation.scenario import Scenario
 from rhlf.sim.metrics import follower_metrics
 
@@ -54,34 +55,16 @@ class MinTimeResult:
 def _arc(x, y, th, v, w, dt):
     """Exact arcs of (v, ω) held for dt, on arrays."""
     h = 0.5 * w * dt
-    with np.errstate(invalid="ignore", divide="ignore"):
-        chord = v * dt * np.where(h != 0.0, np.sin(h) / np.where(h != 0.0, h, 1.0), 1.0)
+    chord = v * dt * np.sinc(h / math.pi)
     mid = th + h
     return x + chord * np.cos(mid), y + chord * np.sin(mid), th + 2.0 * h
 
 
-def _relation_pose(rel, poses: dict, frame: BearingFrame):
-    """Desired (x, y, θ) arrays of one relation from the leaders' pose arrays."""
-    if isinstance(rel, Sbos):
-        x, y, th = poses[rel.leader]
-        bearing = rel.psi + (th if frame is BearingFrame.LEADER else 0.0)
-        return x + rel.l * np.cos(bearing), y + rel.l * np.sin(bearing), th + rel.beta
-    (xj, yj, thj), (xk, yk, _) = poses[rel.leaders[0]], poses[rel.leaders[1]]
-    l1, l2 = rel.l
-    dx, dy = xk - xj, yk - yj
-    d = np.maximum(np.hypot(dx, dy), 1e-9)
-    ux, uy = dx / d, dy / d
-    a = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
-    h = np.sqrt(np.maximum(l1 * l1 - a * a, 0.0))
-    s = rel.side.sign
-    return xj + a * ux - s * h * uy, yj + a * uy + s * h * ux, thj + rel.beta
-
-
 def _desired(active, poses: dict, frame: BearingFrame):
-    new = _relation_pose(active.new, poses, frame)
+    new = relation_poses(active.new, poses, frame)
     if active.old is None:
         return new
-    old = _relation_pose(active.old, poses, frame)
+    old = relation_poses(active.old, poses, frame)
     s = active.blend
     dth = np.arctan2(np.sin(new[2] - old[2]), np.cos(new[2] - old[2]))
     return old[0] + s * (new[0] - old[0]), old[1] + s * (new[1] - old[1]), old[2] + s * dth
@@ -91,7 +74,7 @@ class PhaseProblem:
     """The followers' joint motion over one phase from a given start, the group leader's future known."""
 
     def __init__(self, scenario: Scenario, t0: float, t1: float, start: dict[str, RobotState],
-                 limits: Limits = P3DX_LIMITS, block: int = 3, bearing: BearingFrame | None = None) -> None:
+                 limits: Limits = P3DX_LIMITS, block: int = 1, bearing: BearingFrame | None = None) -> None:
         self.scenario, self.t0, self.t1, self.limits, self.block = scenario, t0, t1, limits, block
         self.dt = scenario.dt
         self.frame = BearingFrame(bearing if bearing is not None else scenario.bearing)
@@ -107,9 +90,25 @@ class PhaseProblem:
             pose, vw = arc_step(pose, v, w, self.dt), (v, w)
         self.relations = [{f: scenario.schedule.relation_at(f, t0 + k * self.dt) for f in self.followers}
                           for k in range(self.n_all + 1)]
+        self._tables = _relation_tables(self) if _rollout_kernel is not None else None
 
     def rollout(self, u: np.ndarray, n: int) -> np.ndarray:
-        """‖e‖² (M, F, n + 1) of M sequences u (M, F, 2, blocks) of scaled accelerations in [-1, 1] over n periods."""
+        """‖e‖² (M, F, n + 1) of M sequences u (M, F, 2, blocks) of scaled accelerations in [-1, 1] over n periods
+        (compiled where numba is installed and no relation blends, else :meth:`rollout_numpy`)."""
+        if self._tables is None:
+            return self.rollout_numpy(u, n)
+        kind, lead, par = self._tables
+        st = np.array([[self.start[f].pose.x, self.start[f].pose.y, self.start[f].pose.theta, self.start[f].v,
+                        self.start[f].w] for f in self.followers])
+        lp = np.array([[p.x, p.y, p.theta] for p, _ in self.leader[:n + 1]])
+        lim = self.limits
+        out = np.empty((u.shape[0], len(self.followers), n + 1))
+        _rollout_kernel(np.ascontiguousarray(u, float), st, lp, kind, lead, par, self.block, self.dt,
+                        np.array([lim.v_max, lim.w_max, lim.a_max, lim.alpha_max]), n, out)
+        return out
+
+    def rollout_numpy(self, u: np.ndarray, n: int) -> np.ndarray:
+        """:meth:`rollout` in numpy."""
         m, nf = u.shape[0], len(self.followers)
         lim, dt = self.limits, self.dt
         x = np.empty((m, nf)); y = np.empty((m, nf)); th = np.empty((m, nf))
@@ -151,10 +150,26 @@ class PhaseProblem:
             out[f] = np.array(rows)
         return out
 
-    def verify(self, cmds: dict[str, np.ndarray], gains: str = "fast") -> float | None:
-        """Worst follower's settling time (s after t0) of the commands followed by feedback to the phase's end."""
+    def settling(self, e2: np.ndarray) -> float | None:
+        """Worst follower's settling time (s after t0) of ‖e‖² (F, N) over the phase by the metric of
+        docs/control.md (None: some follower never stays below)."""
+        times = self.t0 + self.dt * np.arange(e2.shape[1])
+        phase = [p for p in self.scenario.phases if abs(p.t0 - self.t0) < 1e-9]
+        worst = 0.0
+        for row in e2:
+            err = np.column_stack((np.sqrt(row), np.zeros_like(row), np.zeros_like(row)))
+            m = follower_metrics(times, err, np.zeros((len(times), 3)), phase).phases[0]
+            if m.t_e is None:
+                return None
+            worst = max(worst, m.t_e)
+        return worst
+
+    def verify(self, cmds: dict[str, np.ndarray], n_open: int | None = None, gains: str = "fast") -> float | None:
+        """Worst follower's settling time (s after t0) of the first ``n_open`` commands (default all) followed by
+        the feedback law to the phase's end."""
         dt, gl = self.dt, self.scenario.group_leader
-        n_open = len(next(iter(cmds.values())))
+        if n_open is None:
+            n_open = len(next(iter(cmds.values())))
         ctl = {f: FollowerController(f, self.scenario.schedule, gains, self.limits, self.frame, dt)
                for f in self.followers}
         state = dict(self.start)
@@ -193,10 +208,87 @@ class PhaseProblem:
         return worst
 
 
+def _relation_tables(problem: PhaseProblem):
+    """Each period's relation per follower as arrays for the compiled roll-out (None if a relation blends):
+    kind (0 SBOS, 1 SSOS), leader indices (0 the group leader, 1 + i follower i), parameters (SBOS: l, ψ, β,
+    leader frame; SSOS: l_ij, l_ik, side sign, β)."""
+    index = {problem.scenario.group_leader: 0, **{f: 1 + i for i, f in enumerate(problem.followers)}}
+    n, nf = len(problem.relations), len(problem.followers)
+    kind = np.zeros((n, nf), np.int64)
+    lead = np.zeros((n, nf, 2), np.int64)
+    par = np.zeros((n, nf, 4))
+    for k, rels in enumerate(problem.relations):
+        for i, f in enumerate(problem.followers):
+            act = rels[f]
+            if act.old is not None:
+                return None
+            rel = act.new
+            if isinstance(rel, Sbos):
+                lead[k, i] = index[rel.leader]
+                par[k, i] = (rel.l, rel.psi, rel.beta, 1.0 if problem.frame is BearingFrame.LEADER else 0.0)
+            else:
+                kind[k, i] = 1
+                lead[k, i] = (index[rel.leaders[0]], index[rel.leaders[1]])
+                par[k, i] = (rel.l[0], rel.l[1], rel.side.sign, rel.beta)
+    return kind, lead, par
+
+
+def _rollout_py(u, st, lp, kind, lead, par, block, dt, lim, n, out):
+    """The roll-out of :meth:`PhaseProblem.rollout_numpy`, one sequence at a time in scalar code (for numba)."""
+    m, nf = u.shape[0], u.shape[1]
+    nb = u.shape[3]
+    pose = np.empty((nf + 1, 3))
+    for j in range(m):
+        vel = st[:, 3:5].copy()
+        for i in range(nf):
+            pose[1 + i, 0], pose[1 + i, 1], pose[1 + i, 2] = st[i, 0], st[i, 1], st[i, 2]
+        for k in range(n + 1):
+            pose[0, 0], pose[0, 1], pose[0, 2] = lp[k, 0], lp[k, 1], lp[k, 2]
+            for i in range(nf):
+                p = par[k, i]
+                a0 = lead[k, i, 0]
+                if kind[k, i] == 0:
+                    b = p[1] + (pose[a0, 2] if p[3] > 0.5 else 0.0)
+                    xd, yd, td = pose[a0, 0] + p[0] * math.cos(b), pose[a0, 1] + p[0] * math.sin(b), pose[a0, 2] + p[2]
+                else:
+                    a1 = lead[k, i, 1]
+                    dx, dy = pose[a1, 0] - pose[a0, 0], pose[a1, 1] - pose[a0, 1]
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                    ux, uy = dx / d, dy / d
+                    a = (p[0] * p[0] - p[1] * p[1] + d * d) / (2.0 * d)
+                    h = math.sqrt(max(p[0] * p[0] - a * a, 0.0))
+                    xd, yd = pose[a0, 0] + a * ux - p[2] * h * uy, pose[a0, 1] + a * uy + p[2] * h * ux
+                    td = pose[a0, 2] + p[3]
+                dth = td - pose[1 + i, 2]
+                dth = math.atan2(math.sin(dth), math.cos(dth))
+                ex, ey = xd - pose[1 + i, 0], yd - pose[1 + i, 1]
+                out[j, i, k] = ex * ex + ey * ey + dth * dth
+            if k == n:
+                break
+            bk = min(k // block, nb - 1)
+            for i in range(nf):
+                v = min(max(vel[i, 0] + u[j, i, 0, bk] * lim[2] * dt, -lim[0]), lim[0])
+                w = min(max(vel[i, 1] + u[j, i, 1, bk] * lim[3] * dt, -lim[1]), lim[1])
+                vel[i, 0], vel[i, 1] = v, w
+                hh = 0.5 * w * dt
+                chord = v * dt * (math.sin(hh) / hh if hh != 0.0 else 1.0)
+                pose[1 + i, 0] += chord * math.cos(pose[1 + i, 2] + hh)
+                pose[1 + i, 1] += chord * math.sin(pose[1 + i, 2] + hh)
+                pose[1 + i, 2] += 2.0 * hh
+
+
+try:
+    import numba as _numba
+    _rollout_kernel = _numba.njit(cache=True, error_model="numpy")(_rollout_py)
+except ImportError:                     # without the speed extra: the numpy roll-out
+    _rollout_kernel = None
+
+
 def _solve(problem: PhaseProblem, u0: np.ndarray, k_target: int, n: int, radius: float, maxiter: int,
-           shaping: float = 0.05):
+           shaping: float = 0.05, settle: float = 10.0):
     """L-BFGS-B on the excess of ‖e‖² over radius² from period k_target to n, plus ``shaping`` × Σ‖e‖²·δ before
-    it (it leads the optimiser towards the formation); returns (largest ‖e‖² from k_target on, u)."""
+    it (it leads the optimiser towards the formation) and ``settle`` × Σ‖e‖²·δ after it (towards the formation
+    itself, so that the robots end the window moving with it); returns (largest ‖e‖² from k_target on, u)."""
     shape = u0.shape
     dim = u0.size
     eye = np.eye(dim)
@@ -208,13 +300,20 @@ def _solve(problem: PhaseProblem, u0: np.ndarray, k_target: int, n: int, radius:
         e2 = problem.rollout(batch, n)
         j = (np.maximum(e2[:, :, k_target:] - r2, 0.0) ** 2).sum(axis=(1, 2)) * 1e4
         j += shaping * problem.dt * e2[:, :, :k_target].sum(axis=(1, 2))
+        j += settle * problem.dt * e2[:, :, k_target:].sum(axis=(1, 2))
         j += 1e-6 * (batch.reshape(dim + 1, -1) ** 2).sum(1)
         return j[0], (j[1:] - j[0]) / hfd
 
-    res = optimize.minimize(fun, u0.ravel(), jac=True, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * dim,
-                            options={"maxiter": maxiter})
-    e2 = problem.rollout(res.x.reshape((1,) + shape), n)[0, :, k_target:]
-    return float(e2.max()), res.x.reshape(shape)
+    x, used, last = u0.ravel(), 0, math.inf
+    while used < maxiter:                  # restarted after a failed line search (kinks of the clipped velocities)
+        res = optimize.minimize(fun, x, jac=True, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * dim,
+                                options={"maxiter": maxiter - used})
+        x, used = res.x, used + max(res.nit, 1)
+        if res.success or res.fun > last * (1.0 - 1e-4):
+            break
+        last = res.fun
+    e2 = problem.rollout(x.reshape((1,) + shape), n)[0, :, k_target:]
+    return float(e2.max()), x.reshape(shape)
 
 
 def scaled_accelerations(problem: PhaseProblem, commands: dict[str, np.ndarray], n: int) -> np.ndarray:
@@ -235,48 +334,46 @@ def scaled_accelerations(problem: PhaseProblem, commands: dict[str, np.ndarray],
 
 
 def min_time_phase(problem: PhaseProblem, name: str, upper_s: float, warm: dict[str, np.ndarray] | None = None,
-                   starts: int = 4, hold_s: float = 2.0, margin: float = 0.9, seed: int = 1, maxiter: int = 100,
-                   resolution_s: float = 0.2, budget_s: float = 60.0) -> MinTimeResult:
-    """Bisection over the target settling time in (0, ``upper_s``] (s after the phase start, e.g. the `fast`
-    mode's), each target tried from up to ``starts`` starts (``warm``: commands of a feedback run over the
-    phase, (N, 2) per follower, the first start); see the module doc. Stops at ``resolution_s`` or when
-    ``budget_s`` of wall time is spent."""
+                   starts: int = 3, hold_s: float = 3.0, margin: float = 0.8, seed: int = 1, maxiter: int = 300,
+                   step_s: float = 0.3, budget_s: float = 120.0) -> MinTimeResult:
+    """Descend the target settling time from ``upper_s`` (s after the phase start, e.g. the `fast` mode's) in
+    steps of ``step_s``, each target solved first from the last verified sequence (the first time from ``warm``,
+    a feedback run's (N, 2) commands per follower, which the roll-out reproduces exactly with one-period
+    blocks), then from holding the velocities and seeded random sequences (up to ``starts`` in all); stop at the
+    first target none of them reaches, or when ``budget_s`` of wall time is spent. See the module doc."""
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     dt, nf = problem.dt, len(problem.followers)
     hold = int(round(hold_s / dt))
-    lo, hi = 0.0, upper_s
     best_t, best_u, solves, tried = None, None, 0, []
-    while hi - lo > resolution_s and time.perf_counter() - t_start < budget_s:
-        target = hi if best_t is None else 0.5 * (lo + hi)
+    target = upper_s - step_s
+    while target > 0.0 and time.perf_counter() - t_start < budget_s:
         k_target = int(round(target / dt))
         n = min(k_target + hold, problem.n_all)
         blocks = int(math.ceil(n / problem.block))
         inits = []
-        if best_u is not None:                     # the last feasible sequence compressed in time
-            idx = (np.arange(blocks) * best_t / max(target, 1e-9)).astype(int)
-            inits.append(best_u[:, :, np.minimum(idx, best_u.shape[2] - 1)])
-        if warm is not None:
+        if best_u is not None:
+            inits.append(best_u[:, :, np.minimum(np.arange(blocks), best_u.shape[2] - 1)])
+        elif warm is not None:
             inits.append(scaled_accelerations(problem, warm, n))
         inits.append(np.zeros((nf, 2, blocks)))
         while len(inits) < starts:
             inits.append(rng.uniform(-1.0, 1.0, (nf, 2, blocks)))
         found = None
-        for u0 in inits:
+        for u0 in inits[:starts]:
             worst, u = _solve(problem, u0, k_target, n, margin * THRESHOLD, maxiter)
             solves += 1
-            if worst < THRESHOLD ** 2:
-                t_ver = problem.verify(problem.commands(u, n))
-                if t_ver is not None:
-                    found = (t_ver, u)
-                    break
-        tried.append((target, found is not None))
-        if found is not None:
-            if best_t is None or found[0] < best_t:
-                best_t, best_u = found
-            hi = min(target, found[0])
-        else:
-            if best_t is None:                     # not even the upper bound: give up
+            if worst >= THRESHOLD ** 2:
+                continue
+            cmds = problem.commands(u, n)
+            checks = [problem.verify(cmds, k) for k in (k_target, n)]      # feedback from the target or the end
+            t_ver = min((c for c in checks if c is not None), default=None)
+            if t_ver is not None and t_ver <= target + 1e-9:
+                found = (t_ver, u)
                 break
-            lo = target
+        tried.append((round(target, 3), found is not None))
+        if found is None:
+            break
+        best_t, best_u = found
+        target = min(target, best_t) - step_s
     return MinTimeResult(name, best_t, solves, tried, time.perf_counter() - t_start)

@@ -47,6 +47,8 @@ class FollowerLog:
     desired: list = field(default_factory=list)
     decision_time_s: list = field(default_factory=list)
     saturated: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+    """The follower's cooperative plans, one per sample (runs with plans only)."""
 
     def add(self, cmd: Command) -> None:
         i = cmd.info
@@ -227,6 +229,7 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
             plan = ctl[f].plan() if published is not None and hasattr(ctl[f], "plan") else None
             if plan is not None:
                 published[f] = plan
+                logs[f].plans.append(plan)
         v0, w0 = scenario.leader.command(t)
         v, w, _ = saturate(v0, w0, *vel[gl], dt, limits)
         new_vel[gl] = (v, w)
