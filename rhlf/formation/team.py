@@ -148,14 +148,7 @@ def relation_poses(rel: Relation, poses: Mapping[str, tuple], frame: BearingFram
 def _plan_track(st: RobotState, plan: Plan, t: float, n: int, dt: float, lim: Limits) -> tuple:
     """(x, y, θ) arrays (n + 1,) of a robot along its plan from its state at t (s): the planned command of each
     period (an admissible plan as it is; a current command only, the ramp towards it within the limits)."""
-    if plan.known:
-        v, w = plan.commands(t, n, dt)
-    else:
-        ramp = np.arange(1, n + 1) * dt
-        v = st.v + np.clip(plan.v[0] - st.v, -lim.a_max * ramp, lim.a_max * ramp)
-        w = st.w + np.clip(plan.w[0] - st.w, -lim.alpha_max * ramp, lim.alpha_max * ramp)
-        np.clip(v, -lim.v_max, lim.v_max, out=v)
-        np.clip(w, -lim.w_max, lim.w_max, out=w)
+    v, w = _plan_commands(st, plan, t, n, dt, lim)
     h = (0.5 * dt) * w
     th = np.empty(n + 1)
     th[0] = 0.0
@@ -204,7 +197,8 @@ def planned_path(schedule: Schedule, follower: str, t: float, states: Mapping[st
 
 
 def _plan_commands(st: RobotState, plan: Plan, t: float, n: int, dt: float, lim: Limits) -> tuple:
-    """The (v, ω) arrays (n,) a robot is predicted to apply along its plan (see :func:`_plan_track`)."""
+    """The (v, ω) arrays (n,) a robot is predicted to apply along its plan: the planned commands (an admissible
+    plan as it is), or for a current command only the ramp towards it within the limits."""
     if plan.known:
         return plan.commands(t, n, dt)
     ramp = np.arange(1, n + 1) * dt
