@@ -65,8 +65,13 @@ def latency(gains: str, seconds: float, out: Path, sip_phases: str = "spread") -
 
 def _stats(gains: str, tracks) -> dict:
     run = [tr["state"] == "running" for tr in tracks]
-    lat = np.concatenate([tr["latency_s"][ok] for tr, ok in zip(tracks, run)])
-    dec = np.concatenate([tr["decision_time_s"][ok] for tr, ok in zip(tracks, run)])
+    return _summary(gains, [tr["latency_s"][ok] for tr, ok in zip(tracks, run)],
+                    [tr["decision_time_s"][ok] for tr, ok in zip(tracks, run)])
+
+
+def _summary(gains: str, latencies: list[np.ndarray], decisions: list[np.ndarray]) -> dict:
+    """p50 / p99 / max (ms) over every sample of every follower."""
+    lat, dec = np.concatenate(latencies), np.concatenate(decisions)
     lat, dec = lat[np.isfinite(lat)] * 1e3, dec[np.isfinite(dec)] * 1e3
     return {"gains": gains, "n": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),
             "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max()),
@@ -85,11 +90,7 @@ def latency_lab_layout(gains: str, seconds: float, out: Path) -> dict:
     robots = [Robot("amigo-sh", "R1", (0.5, 1.5, 0.0)), Robot("p3dx-sh", "R2", (0.0, 2.5, -1.5707963)),
               Robot("p3dx-sh", "R3", (0.5, 0.0, 1.5707963))]
     run = run_lab_layout("switch", robots, gains, seconds, out / f"lab-{gains}", server_timeout_s=SERVER_TIMEOUT_S)
-    lat = np.concatenate([run.latency_s[f] for f in ("R2", "R3")]) * 1e3
-    dec = np.concatenate([run.decision_s[f] for f in ("R2", "R3")]) * 1e3
-    return {"gains": gains, "n": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),
-            "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max()),
-            "decision_p50_ms": float(np.percentile(dec, 50)), "decision_p99_ms": float(np.percentile(dec, 99))}
+    return _summary(gains, [run.latency_s[f] for f in ("R2", "R3")], [run.decision_s[f] for f in ("R2", "R3")])
 
 
 def main(argv: list[str] | None = None) -> int:
