@@ -57,7 +57,8 @@ t1 = 60.0
 #: What the viewer must serve while the team runs (every channel the bus feeds).
 LIVE = {"/R1/pose", "/R2/pose", "/R1/estimate", "/R2/estimate", "/tf", "/scene", "/R1/state", "/R2/state",
         "/R1/clock", "/R2/clock", "/bus/heartbeat/server", "/bus/posture/R1", "/bus/posture/R2", "/bus/team/server",
-        "/bus/command/server", "/bus/status/R2", "/bus/preflight/R1", "/bus/clock/R2", "/bus/formation/server"}
+        "/bus/command/server", "/bus/status/R2", "/bus/preflight/R1", "/bus/clock/R2", "/bus/formation/server",
+        "/R1/control", "/R2/control", "/R1/sip", "/R2/sip", "/R2/desired", "/bus/telemetry/R2"}
 
 
 def _free_port() -> int:
@@ -141,6 +142,11 @@ class FoxgloveClient:
         self.topics: dict[int, str] = {}
         self.subs: dict[int, str] = {}
         self.received: dict[str, int] = {}
+        self.schemas: dict[str, str] = {}
+        self.last: dict[str, dict] = {}
+        """Each topic's latest message (decoded)."""
+        self.tracking = 0
+        """``/R2/control`` messages with tracking errors (numbers) received."""
         self.decoded_ok = True
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._main, daemon=True)
@@ -160,17 +166,21 @@ class FoxgloveClient:
                     subs = []
                     for ch in msg["channels"]:
                         self.topics[ch["id"]] = ch["topic"]
+                        self.schemas[ch["topic"]] = ch.get("schemaName", "")
                         sid = len(self.subs) + 1
                         self.subs[sid] = ch["topic"]
                         subs.append({"id": sid, "channelId": ch["id"]})
                     self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
             elif data and data[0] == 1:
                 sid, _t = struct.unpack_from("<IQ", data, 1)
+                topic = self.subs.get(sid, "?")
                 try:
-                    json.loads(data[13:])
+                    self.last[topic] = json.loads(data[13:])
                 except ValueError:
                     self.decoded_ok = False
-                topic = self.subs.get(sid, "?")
+                if topic == "/R2/control" and all(isinstance(self.last[topic].get(k), float)
+                                                  for k in ("e_x", "e_y", "e_theta", "k_x")):
+                    self.tracking += 1
                 self.received[topic] = self.received.get(topic, 0) + 1
 
     def close(self) -> None:
@@ -194,9 +204,10 @@ def lab_run(tmp_path_factory):
         assert viewer.poll() is None, lab.text(viewer)
         port = int(re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)).group(1))
         client = FoxgloveClient(f"ws://127.0.0.1:{port}")
-        lab.wait(lambda: LIVE <= set(client.received) or any(a.poll() is not None for a in agents), 90,
-                 "every live channel received")
+        lab.wait(lambda: (LIVE <= set(client.received) and client.tracking >= 5)
+                 or any(a.poll() is not None for a in agents), 90, "every live channel received")
         live = dict(client.received)
+        lab.live_client = {"schemas": dict(client.schemas), "last": dict(client.last), "tracking": client.tracking}
         running = all(a.poll() is None for a in agents)
         try:
             lab.wait(lambda: all(p.poll() is not None for p in [server, *agents]), 60, "the run's end")
@@ -220,6 +231,20 @@ def test_a_websocket_client_of_rhlf_view_receives_every_channel_while_the_run_go
     assert running, "the channels arrived while the agents were still running"
     assert decoded_ok
     assert live["/R2/pose"] >= 5
+
+
+def test_rhlf_view_serves_the_agents_telemetry_as_the_recordings_channels(lab_run):
+    lab, live, running, _, _ = lab_run
+    got = lab.live_client
+    assert running and got["tracking"] >= 5, "no /R2/control with tracking errors while the run went on"
+    from rhlf.recording.schemas import SCHEMAS
+    jsonschema = pytest.importorskip("jsonschema")
+    for topic, schema in (("/R2/control", "rhlf.Control"), ("/R2/sip", "rhlf.Sip"), ("/R1/control", "rhlf.Control")):
+        assert got["schemas"][topic] == schema     # the recording's schema: a recording's layout works live
+        jsonschema.validate(got["last"][topic], SCHEMAS[schema])
+    control, sip = got["last"]["/R2/control"], got["last"]["/R2/sip"]
+    assert control["role"] == "follower" and control["k_x"] > 0 and abs(control["e_x"]) < 1.0
+    assert 10.0 < sip["battery"] < 15.0 and len(sip["sonar"]) >= 8
 
 
 def test_every_process_wrote_its_recording(lab_run):

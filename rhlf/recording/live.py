@@ -5,10 +5,12 @@ server nor an agent does anything for it: what it serves is what the bus carries
 the recording's channels (:mod:`rhlf.recording.tap`, the same topics and schemas, so one layout serves a
 recording and a live run): a robot's posture into ``/NAME/pose``, ``/NAME/estimate`` (the covariance's
 diagonal from the posture's standard deviations), ``/tf`` and ``/scene``; its status into ``/NAME/state``; a
-camera fix into ``/NAME/fix`` (outcome ``sent``: the estimator's verdict stays in the agent's recording);
-a preflight report's clock offset into ``/NAME/clock``; and every message into ``/bus/KIND/SENDER``. The
-agents' own channels (decoded SIPs, the control rows with tracking errors and gains, desired postures, link
-bytes) are not on the bus: they are in each process's recording. Served on loopback unless told otherwise
+camera fix into ``/NAME/fix`` (outcome ``sent``);
+a preflight report's clock offset into ``/NAME/clock``; an agent's ``telemetry`` into ``/NAME/control`` (the
+run-log row: command, tracking errors, gains, desired posture and motion, timings), ``/NAME/desired``,
+``/NAME/sip`` (the decoded SIP) and ``/NAME/fix`` with the estimator's verdict (once a robot's telemetry is
+heard, its fixes come from there only); and every message into ``/bus/KIND/SENDER``. Only the raw link bytes
+stay in each process's recording. Served on loopback unless told otherwise
 (the protocol has no authentication: another address only on a trusted network).
 """
 from __future__ import annotations
@@ -16,6 +18,8 @@ from __future__ import annotations
 import json
 import logging
 import threading
+
+from rhlf.runtime.messages import CONTROL_NUMBERS
 
 from .schemas import SCHEMAS, frame_transform, pose_in_frame, robot_entity, scene_update
 
@@ -37,6 +41,7 @@ class LiveView:
         self._channels: dict[str, object] = {}
         self._schemas: dict[str, object] = {}
         self._index: dict[str, int] = {}
+        self._telemetered: set[str] = set()
         self._lock = threading.Lock()
         self.messages = 0
         self.bus = bus
@@ -65,13 +70,32 @@ class LiveView:
         elif msg.kind == "status":
             self._send(f"/{msg.sender}/state", "rhlf.State", t, {"t": t, "robot": msg.sender, "state": b["state"],
                                                                  "text": b.get("reason", "")})
-        elif msg.kind == "fix":
+        elif msg.kind == "telemetry":
+            self._telemetry(msg.sender, t, b)
+        elif msg.kind == "fix" and b["robot"] not in self._telemetered:
             self._send(f"/{b['robot']}/fix", "rhlf.Fix", t, {
                 "t": t, "t_image": b["t_image"], "x": b["x"], "y": b["y"], "theta": b.get("theta"),
                 "camera": b.get("camera", "") or "", "sender": msg.sender, "outcome": "sent"})
         elif msg.kind == "preflight" and b.get("clock_offset_s") is not None:
             self._send(f"/{msg.sender}/clock", "rhlf.ClockOffset", t, {
                 "t": t, "offset_s": b["clock_offset_s"], "delay_s": b.get("clock_delay_s", 0.0), "samples": 0})
+
+    def _telemetry(self, robot: str, t: float, b: dict) -> None:
+        """A ``telemetry`` message into the recording's ``/NAME/control``, ``/NAME/desired``, ``/NAME/sip`` and
+        ``/NAME/fix`` messages (the numbers a message leaves out are null, as the recording has them)."""
+        self._telemetered.add(robot)
+        c, p, f = b.get("control"), b.get("sip"), b.get("fix")
+        if c is not None:
+            control = {"t": t, "t_schedule": None, "reason": "", **{k: None for k in CONTROL_NUMBERS}, **c}
+            self._send(f"/{robot}/control", "rhlf.Control", t, control)
+            if c.get("x_d") is not None and c.get("y_d") is not None and c.get("theta_d") is not None:
+                self._send(f"/{robot}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, c["x_d"], c["y_d"],
+                                                                                           c["theta_d"]))
+        if p is not None:
+            self._send(f"/{robot}/sip", "rhlf.Sip", t, {"t": t, "left_wheel": 0.0, "right_wheel": 0.0,
+                                                        "battery": 0.0, **p})
+        if f is not None:
+            self._send(f"/{robot}/fix", "rhlf.Fix", t, {"t": t, "theta": None, "camera": "", **f})
 
     def _posture(self, robot: str, b: dict) -> None:
         t, x, y, th = b["t_pose"], b["x"], b["y"], b["theta"]

@@ -74,7 +74,8 @@ from .cores import Decision, FollowerCore, LeaderCore
 from .guard import AgentGuard
 from .limits import describe, limits_body, limits_from_body
 from .liveness import ClockOffset, ServerWatch
-from .messages import Message, MessageError, authorised, fix_args, plan_body, posture_body
+from .messages import (Message, MessageError, authorised, fix_args, plan_body, posture_body, telemetry_control,
+                       telemetry_fix, telemetry_sip)
 from .observer import RunObserver
 from .outbox import OUTBOX_SIZE, QueuedPublisher
 from .runlog import RunLog
@@ -121,6 +122,10 @@ class AgentSettings:
     """Messages the agent's bus outbox holds (:class:`~rhlf.runtime.outbox.QueuedPublisher`: the control
     cycle never waits for the bus; when full, the oldest posture is dropped and counted); 0: publish in the
     calling thread."""
+    telemetry: bool = True
+    """Publish a ``telemetry`` message every cycle (the run-log row and the decoded SIP) and at each judged
+    camera fix, for observers such as ``rhlf view`` (no agent or server subscribes to it); through the outbox,
+    so it never waits, and a full outbox drops it first."""
     missed_sip_after_s: float | None = 0.15
     """Run a cycle on the estimator's prediction when no SIP came for this long (s of the client's timer clock,
     ``robot.timer``: monotonic, so a stepped wall clock changes nothing); None: never (the lock-step driver calls
@@ -281,6 +286,8 @@ class RobotAgent:
         outcome = self.estimator.add_fix(t_image - self.clock_offset.offset_s, *rest, camera=camera)   # on this clock
         if self.observer is not None:
             self.observer.fix(self, self.team_now(), b, msg.sender, outcome)
+        if self.settings.telemetry:
+            self._publish_telemetry(self.team_now(), {"fix": telemetry_fix(b, msg.sender, outcome)})
 
     def _on_formation(self, msg: Message) -> None:
         if not self._authorised(msg) or not isinstance(self.core, FollowerCore):
@@ -560,6 +567,9 @@ class RobotAgent:
         row = self._log(t_team, own, sip, d, latency)
         if self.observer is not None:
             self.observer.cycle(self, t_team, sip, est, d, row)
+        if self.settings.telemetry:
+            self._publish_telemetry(t_team, {"control": telemetry_control(self.role, d.state, d.reason, sip.v, sip.w,
+                                                                          v, w, row), "sip": telemetry_sip(sip)})
         with self._cond:
             self.cycles += 1
             self._cond.notify_all()
@@ -591,6 +601,14 @@ class RobotAgent:
             self.bus.publish(Message("posture", self.name, self._seq, t, body))
         except MessageError as exc:
             log.warning("%s: posture not published: %s", self.name, exc)
+
+    def _publish_telemetry(self, t: float, parts: dict) -> None:
+        self._seq += 1
+        body = {"robot": self.name, **{k: v for k, v in parts.items() if v is not None}}
+        try:
+            self.bus.publish(Message("telemetry", self.name, self._seq, t, body))
+        except MessageError as exc:
+            log.warning("%s: telemetry not published: %s", self.name, exc)
 
     def _publish_plan(self, plan) -> None:
         self._seq += 1
@@ -727,7 +745,7 @@ class RobotAgent:
 
     def _log(self, t: float, own: Pose | None, sip, d: Decision, latency: float) -> dict | None:
         """Write the cycle's run-log row (when there is a log) and return it; None before the start."""
-        if self.runlog is None and self.observer is None:
+        if self.runlog is None and self.observer is None and not self.settings.telemetry:
             return None
         t0 = self.core.t0
         if t0 is not None and self.paused_at is not None:

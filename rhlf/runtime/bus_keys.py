@@ -7,7 +7,8 @@ agent's cost does not grow with the team). Keys, under the team's prefix (``rhlf
 
 =====================================  ==================================================================
 ``robot/<name>/<kind>``                what robot ``name``'s agent says about itself: ``posture``,
-                                       ``status``, ``plan``, ``clock``, ``preflight``
+                                       ``status``, ``plan``, ``clock``, ``preflight``; and
+                                       ``telemetry``, which only observers hear
 ``robot/<name>/<kind>/<sender>``       what ``sender`` addresses to robot ``name``: ``fix`` (the server or
                                        a camera workstation), ``command``, ``heartbeat`` (the server)
 ``team/<kind>/<sender>``               team-wide: ``formation``, ``team``, a ``command`` to ``*``, a
@@ -25,7 +26,7 @@ from typing import Iterable, Mapping
 
 from rhlf.formation.graph import Schedule
 
-from .messages import ROBOT_KINDS, Message
+from .messages import OBSERVER_KINDS, ROBOT_KINDS, Message
 
 #: Every key of the team (an observer's interest).
 EVERYTHING = ("**",)
@@ -80,9 +81,10 @@ def agent_interest(robot: str, leaders: Iterable[str] = (), every_posture: bool 
 
 
 def server_interest(camera_fixes: bool = False) -> tuple[str, ...]:
-    """The group server's key expressions: what every agent says about its robot, and with ``camera_fixes``
+    """The group server's key expressions: what every agent says about its robot (but its ``telemetry``), and with ``camera_fixes``
     the camera workstations' fixes (the preflight's check that each marker is seen)."""
-    return ("robot/*/*",) + (("robot/*/fix/*",) if camera_fixes else ())
+    own = tuple(f"robot/*/{kind}" for kind in sorted(ROBOT_KINDS - OBSERVER_KINDS))
+    return own + (("robot/*/fix/*",) if camera_fixes else ())
 
 
 def matches(expression: str, key: str) -> bool:

@@ -55,6 +55,19 @@ Kinds and their bodies:
     robot's future is not known, e.g. a teleoperated leader, and ``v``/``w`` are its one current command).
 ``team`` (the group server: every robot's latest posture and who is lost)
     ``postures``: {robot: posture body}, ``lost``: [robot ids], ``formation``: name in force or null.
+``telemetry`` (an agent, about its own robot, for observers only: no agent or server subscribes to it; once
+    per control cycle, and at each camera fix the estimator judged)
+    ``robot`` and one or more of: ``control`` (the cycle's run-log row: ``role``, ``state``, optional
+    ``reason``, ``t_schedule`` (s), measured ``v``, ``w`` and sent ``v_cmd``, ``w_cmd`` (m/s, rad/s), and as
+    far as known the tracking errors ``e_x``, ``e_y`` (m), ``e_theta`` (rad), gains ``k_x``, ``k_theta``,
+    ``k_y``, desired ``x_d``, ``y_d`` (m), ``theta_d`` (rad), ``v_d`` (m/s), ``w_d`` (rad/s),
+    ``decision_time_s`` and ``latency_s`` (s), the estimate ``x``, ``y``, ``theta``); ``sip`` (the decoded
+    SIP: ``t_robot`` (s, robot clock), odometry ``x``, ``y`` (m), ``theta`` (rad), ``v``, ``w``, wheel speeds
+    ``left_wheel``, ``right_wheel`` (m/s), ``battery`` (V), ``stalled``, ``motors_enabled``, ``estop``,
+    ``sonar`` (ranges m, null where none)); ``fix`` (a camera fix and the estimator's verdict: ``t_image``
+    (s), ``x``, ``y`` (m), optional ``theta`` (rad), ``camera``, ``sender``, ``outcome``). Numbers are sent
+    with :data:`TELEMETRY_DECIMALS` decimals; the field names are those of the recording's ``/NAME/control``,
+    ``/NAME/sip`` and ``/NAME/fix`` channels (:mod:`rhlf.recording.tap`).
 
 Validation (:func:`decode`) never trusts a field: wrong types, non-finite numbers, missing fields, unknown kinds,
 unknown versions and oversize documents raise :class:`MessageError` with the reason, naming the field's path
@@ -75,15 +88,27 @@ from rhlf.schema.fields import FieldError, join
 VERSION = 1
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 64 * 1024
-KINDS = ("posture", "status", "fix", "formation", "command", "team", "heartbeat", "clock", "preflight", "plan")
+KINDS = ("posture", "status", "fix", "formation", "command", "team", "heartbeat", "clock", "preflight", "plan",
+         "telemetry")
 #: Kinds only the configured group server may send.
 SERVER_KINDS = frozenset({"fix", "formation", "command", "team", "heartbeat"})
 #: Kinds an agent sends about its own robot (the body's ``robot`` must be the sender).
-ROBOT_KINDS = frozenset({"posture", "status", "clock", "preflight", "plan"})
+ROBOT_KINDS = frozenset({"posture", "status", "clock", "preflight", "plan", "telemetry"})
+#: Kinds only observers (``rhlf view``, recorders) subscribe to.
+OBSERVER_KINDS = frozenset({"telemetry"})
 #: Most commands in one ``plan`` message (10 s at 0.1 s).
 MAX_PLAN_STEPS = 100
 #: Decimals a plan's commands are sent with (0.1 mm/s, 0.1 mrad/s: below what the robot resolves).
 PLAN_DECIMALS = 4
+#: Decimals a telemetry message's numbers are sent with (0.01 mm, 0.01 mrad, 10 µs).
+TELEMETRY_DECIMALS = 5
+#: The optional numbers of a telemetry message's ``control`` (a run-log row) and ``sip`` objects.
+CONTROL_NUMBERS = ("t_schedule", "x", "y", "theta", "x_true", "y_true", "theta_true", "e_x", "e_y", "e_theta",
+                   "k_x", "k_theta", "k_y", "x_d", "y_d", "theta_d", "v_d", "w_d", "decision_time_s", "latency_s")
+SIP_NUMBERS = ("t_robot", "x", "y", "theta", "v", "w", "left_wheel", "right_wheel", "battery")
+SIP_FLAGS = ("stalled", "motors_enabled", "estop")
+#: Most sonar ranges in one telemetry message (a Pioneer has at most 32 sonars).
+MAX_SONARS = 32
 HEARTBEAT_STATES = ("waiting", "running", "stopped")
 AGENT_STATES = ("starting", "waiting", "running", "holding", "stopped", "link_lost", "exited")
 ACTIONS = ("start", "stop", "resume", "teleop", "shutdown")
@@ -273,7 +298,43 @@ def _check_plan(b: Mapping, where: str) -> None:
         fields.boolean(b["known"], join(where, "known"))
 
 
-_CHECKS = {"plan": _check_plan, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
+def _check_telemetry(b: Mapping, where: str) -> None:
+    _ident(b, "robot", where)
+    parts = [k for k in ("control", "sip", "fix") if b.get(k) is not None]
+    if not parts:
+        raise FieldError(where, "a telemetry message needs 'control', 'sip' or 'fix'")
+    if b.get("control") is not None:
+        at = join(where, "control")
+        c = _object(b, "control", where)
+        _text(c, "role", at, 16)
+        _choice(c, "state", at, AGENT_STATES)
+        _text(c, "reason", at)
+        for k in ("v", "w", "v_cmd", "w_cmd"):
+            _num(c, k, at)
+        for k in CONTROL_NUMBERS:
+            _num(c, k, at, required=False)
+    if b.get("sip") is not None:
+        at = join(where, "sip")
+        p = _object(b, "sip", where)
+        for k in SIP_NUMBERS:
+            _num(p, k, at, required=k not in ("left_wheel", "right_wheel", "battery"))
+        for k in SIP_FLAGS:
+            _flag(p, k, at)
+        for i, r in enumerate(_list(p, "sonar", at, MAX_SONARS)):
+            if r is not None:
+                fields.number(r, join(join(at, "sonar"), i), lo=0.0)
+    if b.get("fix") is not None:
+        at = join(where, "fix")
+        f = _object(b, "fix", where)
+        for k in ("t_image", "x", "y"):
+            _num(f, k, at)
+        _num(f, "theta", at, required=False)
+        _text(f, "camera", at, 64)
+        _text(f, "sender", at, 64)
+        _text(f, "outcome", at, 64)
+
+
+_CHECKS = {"plan": _check_plan, "telemetry": _check_telemetry, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
            "formation": _check_formation, "command": _check_command, "team": _check_team,
            "heartbeat": _check_heartbeat, "clock": _check_clock, "preflight": _check_preflight}
 
@@ -411,3 +472,51 @@ def plan_body(robot: str, t0: float, dt: float, v, w, known: bool = True) -> dic
     to :data:`PLAN_DECIMALS`."""
     return {"robot": robot, "t0": float(t0), "dt": float(dt), "v": [round(float(x), PLAN_DECIMALS) for x in v],
             "w": [round(float(x), PLAN_DECIMALS) for x in w], "known": bool(known)}
+
+
+def _r(x) -> float | None:
+    """``x`` rounded to :data:`TELEMETRY_DECIMALS`, None for None and non-finite values."""
+    if x is None or isinstance(x, bool):
+        return None
+    x = float(x)
+    return round(x, TELEMETRY_DECIMALS) if x == x and abs(x) != float("inf") else None
+
+
+def _without_none(d: dict) -> dict:
+    return {k: v for k, v in d.items() if v is not None}
+
+
+def telemetry_control(role: str, state: str, reason: str, v: float, w: float, v_cmd: float, w_cmd: float,
+                      row: Mapping[str, Any] | None) -> dict:
+    """A telemetry message's ``control`` object: measured (v m/s, w rad/s), the sent command and the run-log
+    ``row``'s numbers (its ``t`` is ``t_schedule``; missing, None or non-finite numbers are left out)."""
+    c = {"role": role, "state": state, "v": _r(v) or 0.0, "w": _r(w) or 0.0, "v_cmd": _r(v_cmd) or 0.0,
+         "w_cmd": _r(w_cmd) or 0.0}
+    if reason:
+        c["reason"] = reason[:500]
+    if row is not None:
+        c["t_schedule"] = _r(row.get("t"))
+        c.update((k, _r(row.get(k))) for k in CONTROL_NUMBERS if k != "t_schedule")
+    return _without_none(c)
+
+
+def telemetry_sip(sip) -> dict | None:
+    """A telemetry message's ``sip`` object from a decoded SIP (None for a lost SIP, which has no pose)."""
+    if getattr(sip, "pose", None) is None:
+        return None
+    x, y, th = sip.pose
+    p = {"t_robot": _r(sip.t), "x": _r(x), "y": _r(y), "theta": _r(th), "v": _r(sip.v), "w": _r(sip.w),
+         "left_wheel": _r(getattr(sip, "left_wheel", None)), "right_wheel": _r(getattr(sip, "right_wheel", None)),
+         "battery": _r(getattr(sip, "battery", None))}
+    p = _without_none(p)
+    p.update((k, bool(getattr(sip, k, False))) for k in SIP_FLAGS)
+    p["sonar"] = [_r(r) for r in list(getattr(sip, "sonar", ()) or ())[:MAX_SONARS]]
+    return p
+
+
+def telemetry_fix(body: Mapping[str, Any], sender: str, outcome: Any) -> dict:
+    """A telemetry message's ``fix`` object: a ``fix`` body, who sent it and the estimator's verdict."""
+    f = {"t_image": _r(body.get("t_image")), "x": _r(body.get("x")), "y": _r(body.get("y")),
+         "theta": _r(body.get("theta")), "camera": str(body.get("camera", "") or "")[:64], "sender": sender,
+         "outcome": str(getattr(outcome, "value", outcome))[:64]}
+    return _without_none(f)

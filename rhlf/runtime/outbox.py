@@ -124,12 +124,12 @@ class Outbox(Generic[T]):
 
 
 def _is_posture(msg: Message) -> bool:
-    return msg.kind == "posture"
+    return msg.kind in ("posture", "telemetry")
 
 
 class QueuedPublisher:
     """A team-bus endpoint whose :meth:`publish` never waits: messages go out through an :class:`Outbox`
-    (postures are what a full queue drops first); every other attribute is the endpoint's own."""
+    (postures and telemetry are what a full queue drops first); every other attribute is the endpoint's own."""
 
     def __init__(self, bus, size: int = OUTBOX_SIZE, name: str = "bus") -> None:
         self.bus = bus
