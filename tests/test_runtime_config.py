@@ -107,6 +107,7 @@ def test_defaults_are_loopback_for_zenoh():
     ({"team__name": "my team"}, "team.name"),
     ({"team__duration_s": -1}, "team.duration_s"),
     ({"team__colour": "red"}, "team.colour"),
+    ({"team__telemetry": "yes"}, "team.telemetry"),
     ({"camera__source": "kinect"}, "camera.source"),
     ({"scenario__error_noise": [0.01]}, "scenario.error_noise"),
     ({"scenario__error_noise": [0.01, -1]}, "scenario.error_noise"),

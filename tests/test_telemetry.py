@@ -10,6 +10,7 @@ import pytest
 
 from rhlf.formation.scenario import load_scenario
 from rhlf.runtime.bus import InProcessBus, InProcessHub
+from rhlf.runtime.config import lab_config_from_dict
 from rhlf.runtime.bus_keys import agent_interest, key_of, server_interest
 from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
 from rhlf.runtime.messages import (Codec, Message, MessageError, fix_body, telemetry_control, telemetry_fix,
@@ -118,3 +119,17 @@ def test_each_agent_publishes_one_telemetry_message_per_control_cycle():
         assert all("sip" in m.body for m in heard["R2"] if "control" in m.body)
         verdicts = [m.body["fix"]["outcome"] for m in heard["R2"] if "fix" in m.body]
         assert verdicts and "applied" in verdicts, "the camera's fixes come with the estimator's verdict"
+
+
+def test_team_telemetry_false_in_the_lab_config_keeps_it_off_the_bus():
+    d = {"team": {"name": "t", "clock": "virtual", "telemetry": False}, "scenario": {"file": "switch"},
+         "camera": {"source": "emulated"}, "bus": {"backend": "inprocess"},
+         "robots": {"R1": {"port": "emu://R1"}, "R2": {"port": "emu://R2"}, "R3": {"port": "emu://R3"}}}
+    assert lab_config_from_dict(d).telemetry is False
+    assert lab_config_from_dict({**d, "team": {"name": "t", "clock": "virtual"}}).telemetry is True
+    with EmulatedTeam(load_scenario("switch"), TeamSettings(gains="constant", telemetry=False)) as team:
+        observer = InProcessBus(team.hub)
+        kinds: list[str] = []
+        observer.subscribe(None, lambda m: kinds.append(m.kind))
+        team.run(1.0)
+        assert "posture" in kinds and "telemetry" not in kinds

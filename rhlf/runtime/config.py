@@ -20,6 +20,7 @@ The format, with every key (units in the names or comments; see ``examples/*.tom
     max_clock_offset_s = 0.01    # preflight: an agent's clock may be this far from the server's
     teleop_timeout_s = 0.5       # teleoperation dead-man: the leader stops when its stream is silent this long
     resume_ramp_s = 1.0          # after a resume the leader's program ramps in from zero over this time
+    telemetry = true             # each agent's control row, SIP and fix verdicts on the bus for rhlf view
     clock = "real"               # "real", or "virtual" (emulated robots only: faster than real time)
     duration_s = 180.0           # optional; default the scenario's
     log_dir = "rhlf-runs/today"  # optional; CSV logs, summary.json, figures; a relative path is taken from the
@@ -221,6 +222,8 @@ class LabConfig:
     max_clock_offset_s: float = 0.01
     teleop_timeout_s: float = 0.5
     resume_ramp_s: float = 1.0
+    telemetry: bool = True
+    """Each agent publishes its ``telemetry`` (observers only: ``rhlf view``; docs/recording.md)."""
     config_hash: str = ""
     """SHA-256 (hex) of the configuration file's bytes: the preflight compares it between machines."""
 
@@ -547,7 +550,7 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
     team = _table(d, "team", "")
     _unknown(team, {"name", "server_id", "stale_after_s", "lost_after_s", "clock", "duration_s", "log_dir",
                     "server_timeout_s", "heartbeat_period_s", "command_window_s", "max_clock_offset_s",
-                    "teleop_timeout_s", "resume_ramp_s"}, "team.")
+                    "teleop_timeout_s", "resume_ramp_s", "telemetry"}, "team.")
     name = _str(team, "name", "team.", "lab")
     server_id = _str(team, "server_id", "team.", "server")
     for k, v in (("name", name), ("server_id", server_id)):
@@ -635,7 +638,7 @@ def lab_config_from_dict(d: Mapping[str, Any], base_dir: str | Path = ".", sourc
                      emulator_seed=_int(emu, "seed", "emulator.", 1), emulator_faults=dict(faults),
                      emulator_sip_phases=phases,
                      calibration=_calibration(_table(d, "calibration", ""), robots, base, camera.ids), source=source,
-                     **liveness,
+                     **liveness, telemetry=fields.boolean(team.get("telemetry", True), "team.telemetry"),
                      config_hash=hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest())
 
 

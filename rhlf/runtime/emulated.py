@@ -107,6 +107,8 @@ class TeamSettings:
     resume_ramp_s: float = 1.0
     avoidance: bool | None = None
     """Every agent runs the safety layer on its sonar (:mod:`rhlf.runtime.guard`); None: when the scenario has walls."""
+    telemetry: bool = True
+    """Each agent publishes its ``telemetry`` for observers (:class:`~rhlf.runtime.agent.AgentSettings`)."""
 
 
 @dataclass
@@ -247,7 +249,8 @@ class EmulatedTeam:
                                  lockstep_wait_s=s.lockstep_wait_s, missed_sip_after_s=None,
                                  server_timeout_s=s.server_timeout_s, command_window_s=s.command_window_s,
                                  max_clock_offset_s=s.max_clock_offset_s,
-                                 avoidance=s.avoidance if s.avoidance is not None else bool(self.scenario.walls))
+                                 avoidance=s.avoidance if s.avoidance is not None else bool(self.scenario.walls),
+                                 telemetry=s.telemetry)
         program = None if s.teleop else s.leader_program if s.leader_program is not None else self.scenario.leader
         for name in self.scenario.robots:
             robot = self.robots[name]

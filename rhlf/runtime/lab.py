@@ -157,6 +157,7 @@ def _team_settings(cfg: LabConfig) -> TeamSettings:
                         leader_program=cfg.leader_program, error_noise=cfg.error_noise, calibration=cfg.calibration,
                         server_timeout_s=cfg.server_timeout_s, command_window_s=cfg.command_window_s,
                         max_clock_offset_s=cfg.max_clock_offset_s, resume_ramp_s=cfg.resume_ramp_s,
+                        telemetry=cfg.telemetry,
                         camera=CameraSettings(frame_rate_hz=c.frame_rate_hz, latency_s=c.latency_s,
                                               noise_std_m=c.noise_std_m, noise_std_rad=c.noise_std_rad, seed=c.seed))
 
@@ -391,7 +392,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                      camera_ids=cfg.camera.ids,
                                      server_timeout_s=cfg.server_timeout_s, command_window_s=cfg.command_window_s,
                                      max_clock_offset_s=cfg.max_clock_offset_s, config_hash=cfg.config_hash,
-                                     code_version=code_version(), avoidance=bool(cfg.scenario.walls))
+                                     code_version=code_version(), avoidance=bool(cfg.scenario.walls),
+                                     telemetry=cfg.telemetry)
             for n in names:
                 rc = cfg.robots[n]
                 robot = Robot.connect(rc.port, baud=rc.baud, profile=rc.profile, clock=clock, name=n,
