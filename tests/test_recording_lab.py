@@ -57,8 +57,10 @@ t1 = 60.0
 #: What the viewer must serve while the team runs (every channel the bus feeds).
 LIVE = {"/R1/pose", "/R2/pose", "/R1/estimate", "/R2/estimate", "/tf", "/scene", "/R1/state", "/R2/state",
         "/R1/clock", "/R2/clock", "/bus/heartbeat/server", "/bus/posture/R1", "/bus/posture/R2", "/bus/team/server",
-        "/bus/command/server", "/bus/status/R2", "/bus/preflight/R1", "/bus/clock/R2", "/bus/formation/server",
-        "/R1/control", "/R2/control", "/R1/sip", "/R2/sip", "/R2/desired", "/bus/telemetry/R2"}
+        "/bus/command/server", "/bus/status/R2", "/bus/preflight/R1", "/bus/clock/R2", "/bus/formation/server"}
+#: What the agents' telemetry feeds: the recording's own channels, live.
+TELEMETRY = {"/R1/control", "/R2/control", "/R1/sip", "/R2/sip", "/R2/desired", "/bus/telemetry/R2"}
+LIVE |= TELEMETRY
 
 
 def _free_port() -> int:
@@ -204,10 +206,13 @@ def lab_run(tmp_path_factory):
         assert viewer.poll() is None, lab.text(viewer)
         port = int(re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)).group(1))
         client = FoxgloveClient(f"ws://127.0.0.1:{port}")
-        lab.wait(lambda: (LIVE <= set(client.received) and client.tracking >= 5)
-                 or any(a.poll() is not None for a in agents), 90, "every live channel received")
+        lab.wait(lambda: (TELEMETRY <= set(client.received) and client.tracking >= 5)
+                 or any(a.poll() is not None for a in agents), 90, "the agents' telemetry received")
+        lab.live_client = {"schemas": dict(client.schemas), "last": dict(client.last), "tracking": client.tracking,
+                           "running": all(a.poll() is None for a in agents)}
+        lab.wait(lambda: LIVE <= set(client.received) or any(a.poll() is not None for a in agents), 90,
+                 "every live channel received")
         live = dict(client.received)
-        lab.live_client = {"schemas": dict(client.schemas), "last": dict(client.last), "tracking": client.tracking}
         running = all(a.poll() is None for a in agents)
         try:
             lab.wait(lambda: all(p.poll() is not None for p in [server, *agents]), 60, "the run's end")
@@ -234,9 +239,9 @@ def test_a_websocket_client_of_rhlf_view_receives_every_channel_while_the_run_go
 
 
 def test_rhlf_view_serves_the_agents_telemetry_as_the_recordings_channels(lab_run):
-    lab, live, running, _, _ = lab_run
+    lab, *_ = lab_run
     got = lab.live_client
-    assert running and got["tracking"] >= 5, "no /R2/control with tracking errors while the run went on"
+    assert got["running"] and got["tracking"] >= 5, "no /R2/control with tracking errors while the run went on"
     from rhlf.recording.schemas import SCHEMAS
     jsonschema = pytest.importorskip("jsonschema")
     for topic, schema in (("/R2/control", "rhlf.Control"), ("/R2/sip", "rhlf.Sip"), ("/R1/control", "rhlf.Control")):

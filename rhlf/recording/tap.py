@@ -37,6 +37,7 @@ import math
 from pathlib import Path
 from typing import Callable, Mapping
 
+from rhlf.runtime.messages import CONTROL_NUMBERS
 from rhlf.runtime.observer import RunObserver
 
 from . import ros2
@@ -45,9 +46,9 @@ from .writer import McapRecorder
 
 log = logging.getLogger(__name__)
 
-_ROW_NUMBERS = ("x", "y", "theta", "x_true", "y_true", "theta_true", "v", "w", "v_cmd", "w_cmd", "e_x", "e_y",
-                "e_theta", "k_x", "k_theta", "k_y", "x_d", "y_d", "theta_d", "v_d", "w_d", "decision_time_s",
-                "latency_s")
+#: The run-log row's numbers in ``/NAME/control`` (those of a telemetry message's ``control``, and the row's
+#: own measured and commanded rates).
+_ROW_NUMBERS = tuple(k for k in CONTROL_NUMBERS if k != "t_schedule") + ("v", "w", "v_cmd", "w_cmd")
 
 
 class LinkTap:
