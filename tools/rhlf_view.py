@@ -57,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from rhlf.runtime.zenoh_bus import ZenohBus
     bus = ZenohBus(cfg.bus.agent, cfg.prefix, Codec(cfg.bus.team_key))
     try:
-        view = LiveView(bus, args.host, args.port)
+        view = LiveView(bus, args.host, args.port,
+                        announce=tuple(f"/bus/{kind}/{cfg.server_id}" for kind in ("command", "formation")))
     except (RuntimeError, OSError) as exc:
         bus.close()
         raise RuntimeFailure(f"cannot serve on {args.host}:{args.port}: {exc}") from exc

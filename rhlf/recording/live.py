@@ -32,7 +32,10 @@ DEFAULT_PORT = 8765
 class LiveView:
     """A Foxglove WebSocket server fed by a team-bus endpoint (see the module docstring)."""
 
-    def __init__(self, bus, host: str = "127.0.0.1", port: int = DEFAULT_PORT, name: str = "rhlf view") -> None:
+    def __init__(self, bus, host: str = "127.0.0.1", port: int = DEFAULT_PORT, name: str = "rhlf view",
+                 announce: tuple[str, ...] = ()) -> None:
+        """``announce``: bus topics (``/bus/KIND/SENDER``) served from the start, before their first message,
+        so that a viewer connected early also gets the rare ones (the server's start and stop commands)."""
         import foxglove
         self._fox = foxglove
         self.context = foxglove.Context()
@@ -45,18 +48,26 @@ class LiveView:
         self._lock = threading.Lock()
         self.messages = 0
         self.bus = bus
+        for topic in announce:
+            with self._lock:
+                self._channel(topic, "rhlf.BusMessage")
         bus.subscribe(None, self.on_bus)
+
+    def _channel(self, topic: str, schema: str):
+        """The channel of ``topic``, created with ``schema`` the first time (call with the lock held)."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            sch = self._schemas.get(schema)
+            if sch is None:
+                sch = self._schemas[schema] = self._fox.Schema(name=schema, encoding="jsonschema",
+                                                               data=json.dumps(SCHEMAS[schema]).encode())
+            ch = self._channels[topic] = self._fox.Channel(topic, schema=sch, message_encoding="json",
+                                                           context=self.context)
+        return ch
 
     def _send(self, topic: str, schema: str, t: float, message: dict) -> None:
         with self._lock:
-            ch = self._channels.get(topic)
-            if ch is None:
-                sch = self._schemas.get(schema)
-                if sch is None:
-                    sch = self._schemas[schema] = self._fox.Schema(name=schema, encoding="jsonschema",
-                                                                   data=json.dumps(SCHEMAS[schema]).encode())
-                ch = self._channels[topic] = self._fox.Channel(topic, schema=sch, message_encoding="json",
-                                                               context=self.context)
+            ch = self._channel(topic, schema)
             self.messages += 1
         ch.log(json.dumps(message, separators=(",", ":")).encode(), log_time=max(int(t * 1e9), 0))
 
