@@ -127,9 +127,9 @@ class AgentSettings:
     camera fix, for observers such as ``rhlf view`` (no agent or server subscribes to it); through the outbox,
     so it never waits, and a full outbox drops it first."""
     missed_sip_after_s: float | None = 0.15
-    """Run a cycle on the estimator's prediction when no SIP came for this long (s of the client's timer clock,
-    ``robot.timer``: monotonic, so a stepped wall clock changes nothing); None: never (the lock-step driver calls
-    :meth:`RobotAgent.cycle_without_sip` instead)."""
+    """Run a cycle on the estimator's prediction when no SIP came and no cycle ended for this long (s of the
+    client's timer clock, ``robot.timer``: monotonic, so a stepped wall clock changes nothing); None: never (the
+    lock-step driver calls :meth:`RobotAgent.cycle_without_sip` instead)."""
     server_timeout_s: float = 0.5
     """Hold when no heartbeat of the group server arrived for this long (s, monotonic)."""
     command_window_s: float = 1.0
@@ -226,6 +226,7 @@ class RobotAgent:
         self._residual = (0.0, 0.0)
         self._last_sip = None
         self._sip_arrived = 0.0  # robot.timer time of the latest SIP's arrival
+        self._cycle_done = 0.0   # robot.timer time the latest cycle ended
         self.missed_sips = 0
         """Cycles run on the prediction because a SIP was lost."""
         self._closed = False
@@ -488,10 +489,10 @@ class RobotAgent:
                     self._pending = None
                 if sip is None:
                     if missed_after is not None and not self._stop.is_set() and self._last_sip is not None \
-                            and self.robot.link_state is LinkState.CONNECTED \
-                            and timer.now() - self._sip_arrived >= missed_after - 1e-9:
-                        with self._cycle_lock:
-                            self._cycle(self._predicted(clock.now()), time.monotonic())
+                            and self.robot.link_state is LinkState.CONNECTED:
+                        with self._cycle_lock:      # decided under the lock: a SIP's cycle may just have run
+                            if self._sip_missed(timer.now(), missed_after):
+                                self._cycle(self._predicted(clock.now()), time.monotonic())
                     continue
                 with self._cycle_lock:
                     self._cycle(sip, t_wall)
@@ -500,6 +501,12 @@ class RobotAgent:
             log.exception("%s: control loop failed; stopping the robot", self.name)
         finally:
             self._shutdown("control loop ended" if self.error is None else f"control loop failed: {self.error!r}")
+
+    def _sip_missed(self, now: float, missed_after: float) -> bool:
+        """True when for ``missed_after`` s (of the timer clock, up to ``now``) no SIP arrived and no cycle ended:
+        a cycle that took longer than that (a loaded machine, the start's first plan) leaves the next SIP
+        waiting in the link, not lost, so the wait counts from the cycle's end (call with the cycle lock held)."""
+        return now - max(self._sip_arrived, self._cycle_done) >= missed_after - 1e-9
 
     def cycle_without_sip(self, t: float) -> bool:
         """Run a cycle at time t (s) on the estimator's prediction, for a SIP that was destroyed on the link
@@ -570,6 +577,7 @@ class RobotAgent:
         if self.settings.telemetry:
             self._publish_telemetry(t_team, {"control": telemetry_control(self.role, d.state, d.reason, sip.v, sip.w,
                                                                           v, w, row), "sip": telemetry_sip(sip)})
+        self._cycle_done = self.robot.timer.now()
         with self._cond:
             self.cycles += 1
             self._cond.notify_all()

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from rhlf.control import predict_jit
 from rhlf.control.law import Limits, P3DX_LIMITS, saturate
 from rhlf.formation.follower import FollowerController
 from rhlf.formation.graph import Schedule
@@ -78,6 +79,8 @@ class FollowerCore:
         self.dt = dt
         self.error_noise = error_noise
         self.controller = self._controller(schedule)
+        if predict_jit.AVAILABLE:       # loaded now, not in the first cycle that predicts leaders by their plans
+            predict_jit.path_kernel()
         self.t0: float | None = None
         self.stopped_reason: str | None = None
         self.stopped_state = "stopped"
