@@ -12,7 +12,7 @@ import pytest
 
 from rhlf.formation.scenario import load_scenario, scenario_from_dict
 from rhlf.runtime.agent import CLOCK_PATIENCE
-from rhlf.runtime.bus import InProcessBus
+from rhlf.runtime.bus import InProcessBus, InProcessHub
 from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
 from rhlf.runtime.liveness import ClockOffset, ServerWatch
 from rhlf.runtime.messages import Codec, Message, MessageError
@@ -129,6 +129,29 @@ def test_300_ms_of_bus_jitter_gives_no_false_hold_in_5_minutes_and_silence_is_ca
     assert not w.timed_out()
     mono.t = last + 0.51
     assert w.timed_out(), "a server silent for longer than server_timeout_s is lost"
+
+
+
+@pytest.mark.parametrize("step_s", [0.1, 0.025])
+def test_the_server_heartbeats_every_period_when_its_loop_wakes_late_by_varying_amounts(step_s):
+    """A server loop stepping every ``step_s``, each step woken 0-20 ms late: a heartbeat in every step of a
+    loop at the period (never a gap of two periods), and one per period of a faster loop."""
+    rng = random.Random(5)
+    mono = _Clock()
+    hub = InProcessHub()
+    server = GroupServer("server", InProcessBus(hub), STOP.schedule, mono.now, heartbeat_period_s=0.1)
+    sent: list[float] = []
+    listener = InProcessBus(hub)
+    listener.subscribe("heartbeat", lambda m: sent.append(mono.t) if m.body["target"] == "R1" else None)
+    steps = int(60.0 / step_s)
+    for k in range(steps):
+        mono.t = k * step_s + rng.uniform(0.0, 0.02)
+        server.step()
+    if step_s == 0.1:
+        assert len(sent) == steps, "a heartbeat in every step: never a gap of two periods"
+    else:
+        assert np.diff(sent).max() < 0.1 + step_s + 0.02, "at most a step and its lateness past the period"
+        assert len(sent) == pytest.approx(60.0 / 0.1, abs=2), "one per period, not one per step"
 
 
 # ------------------------------------------------------------------------------------------ the team

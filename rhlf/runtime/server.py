@@ -16,9 +16,10 @@ thread in real time):
 * stops the whole group (``stop`` to everyone) when the group leader stops, exits or loses its link, when a
   robot asks for it (``team_stop``: a low battery), or on :meth:`stop_group`.
 
-Liveness and safety (README's runtime section, ``hardware.md``): every step that is due (``heartbeat_period_s``,
-at most 0.2 s) starts with a ``heartbeat`` carrying the server's *epoch*, a random id chosen when the server
-starts, addressed to each robot with the echo of its agent's latest ``clock`` message (the agents measure
+Liveness and safety (README's runtime section, ``hardware.md``): every step that is due (on a grid of
+``heartbeat_period_s``, at most 0.2 s, with half a period's tolerance: a loop stepping at the period sends one
+in every step however its wake-ups vary) starts with a ``heartbeat`` carrying the server's *epoch*, a random
+id chosen when the server starts, addressed to each robot with the echo of its agent's latest ``clock`` message (the agents measure
 their clock offset from it). Every command carries the epoch. The start waits until every agent's ``preflight`` report passes and
 agrees with the server's configuration hash and code version (:meth:`preflight_problems`); a server that
 finds the team already started and holding (a restart) never starts it again: only :meth:`resume` moves it,
@@ -122,7 +123,8 @@ class GroupServer:
         self._echo: dict[str, list[float]] = {}
         self._paused_at: float | None = None
         self._hold_announced = False
-        self._last_heartbeat = -1e18
+        self._heartbeat_due: float | None = None
+        """When (s, ``mono``) the next heartbeat is due; None before the first."""
         self._fix_queue: list[Fix] = []
         self._seq = 0
         self._last_formation = -1e18
@@ -326,9 +328,15 @@ class GroupServer:
                 "marker uncovered"]
 
     def _heartbeat(self, now: float) -> None:
-        if now - self._last_heartbeat < self.heartbeat_period_s - 1e-9:
+        """Send the heartbeats when due (``now``: s, ``mono``): on a grid of the period, a step within half a
+        period of the due time sends. A loop stepping at the period wakes a little late by an amount that
+        varies, so a step slightly less than a period after the previous one must still send (a strict
+        period would skip it and leave a gap of two periods); a step more than half a period late moves the
+        grid to it."""
+        due, half = self._heartbeat_due, 0.5 * self.heartbeat_period_s
+        if due is not None and now < due - half:
             return
-        self._last_heartbeat = now
+        self._heartbeat_due = (now if due is None or now > due + half else due) + self.heartbeat_period_s
         with self._lock:
             echo = dict(self._echo)
         state = "waiting" if self.t0 is None else ("stopped" if self.group_stopped is not None else "running")
