@@ -204,3 +204,13 @@ def test_a_leader_far_from_its_own_place_is_not_the_fallback():
     leaders = {"R1": RobotState(Pose(0, 0, 0), cov=cov), "R2": RobotState(Pose(0.0, 0.5, 0), cov=cov)}
     assert better_leader(rel, leaders, formation=f) == "R1"
     assert better_leader(rel, leaders) == "R2"                   # by variance alone
+
+
+def test_with_plans_on_noisy_estimates_followers_keep_their_place_before_a_switch():
+    """The plans show the switch to sequential 2 s ahead; a follower in its collateral place on noisy estimates
+    does not take the next formation's gains early and leave its place (R3 did, to ‖e‖ 0.074, seed 1)."""
+    s = load_scenario("switch")
+    res = simulate(s, "fast", duration=59.9, pose_noise=SIGMA, seed=1, plans=True)
+    late = (res.t > 40.0) & (res.t < 60.0)
+    worst = {f: float(np.linalg.norm(res.true_errors(f)[late], axis=1).max()) for f in res.logs}
+    assert max(worst.values()) < 0.03, worst

@@ -190,4 +190,28 @@ def test_the_array_path_along_plans_is_the_team_roll_out(follower, compiled, mon
     slow = desired_path(sched, follower, t, pred, 20, 0.1, BearingFrame.LEADER)
     assert np.allclose(fast[2], slow[2], atol=1e-9)                                    # the increments
     assert np.allclose(fast[0], slow[0], atol=2e-3) and np.allclose(fast[1], slow[1], atol=2e-3)
-    assert planned_path(sched, follower, 59.0, states, plans, 20, 0.1, BearingFrame.LEADER, P3DX_LIMITS) is None
+    # across the switch at 60 s the gain decision's path holds the relation in force (collateral) to its end
+    late = {r: p.shifted(39.0) for r, p in plans.items()}
+    held = planned_path(sched, follower, 59.0, states, late, 20, 0.1, BearingFrame.LEADER, P3DX_LIMITS)
+    pred = predict_team(sched, 59.0, states, ("R1", "R2"), 20, 0.1, BearingFrame.LEADER, P3DX_LIMITS, plans=late)
+    assert np.allclose(held[2], desired_path(sched, follower, 59.0, pred, 20, 0.1, BearingFrame.LEADER)[2], atol=1e-9)
+
+
+def test_a_relation_change_ahead_is_held_for_the_decision_and_planned_for_the_plan():
+    """Within 2 s of the switch to sequential, R2's decision path keeps tracking its collateral place (its gains
+    are chosen afresh at the switch), while its published plan already turns towards the sequential place."""
+    from rhlf.formation.team import desired_path
+    sched = SWITCH.schedule
+    states = {"R1": RobotState(Pose(9.5, 1.5, 0.0), 0.15, 0.0), "R2": RobotState(Pose(9.5, 2.5, 0.0), 0.15, 0.0)}
+    pred = {"R1": [RobotState(arc_step(Pose(9.5, 1.5, 0.0), 0.15, 0.0, 0.1 * k), 0.15, 0.0) for k in range(21)]}
+    held = desired_path(sched, "R2", 59.0, pred, 20, 0.1, BearingFrame.LEADER)
+    crossing = desired_path(sched, "R2", 59.0, pred, 20, 0.1, BearingFrame.LEADER, hold=False)
+    assert np.allclose(held[2][:, 0], 0.015) and np.allclose(held[2][:, 1:], 0.0)      # straight on at 0.15 m/s
+    assert np.allclose(crossing[2][:9], held[2][:9]) and np.hypot(*crossing[2][9, :2]) > 1.0   # the jump at 60 s
+    ctl = FollowerController("R2", sched, gains="fast", dt=0.1)
+    ctl.reset(0.15, 0.0)
+    cmd = ctl.step(59.0, Pose(9.5, 2.5, 0.0), states, plans={
+        "R1": program_plan("R1", SWITCH.leader, 59.0, 25, 0.1, P3DX_LIMITS, 0.15, 0.0)})
+    plan = ctl.plan()
+    assert cmd.w == 0.0 and max(abs(w) for w in plan.w[:10]) < 1e-9       # in its place until the switch,
+    assert max(abs(w) for w in plan.w[10:]) > 0.1                             # then turning, in the plan only

@@ -171,15 +171,16 @@ class FollowerController:
         t_pred = time.perf_counter()
         predictive = hasattr(self.policy, "horizon_steps")
         path = None
+        usable = usable_plans(plans, t)
         if predictive and (plans is not None or getattr(self.policy, "team_prediction", False)):
-            path = self._team_path(t, leaders, active, usable_plans(plans, t))
+            path = self._team_path(t, leaders, active, usable)
         t_pred = time.perf_counter() - t_pred if path is not None else 0.0
         ctx = GainContext(e, ds.v_d, ds.w_d, self._v_prev, self._w_prev, self.dt, vd_rate, wd_rate, changed, path,
                           noise)
         decision = self.policy.select(ctx)
         v_raw, w_raw = control_law(e, ds.v_d, ds.w_d, decision.gains)
         v, w, sat = saturate(v_raw, w_raw, self._v_prev, self._w_prev, self.dt, self.limits)
-        self._plan_inputs = None if plans is None else (t, ctx, decision.gains, path)
+        self._plan_inputs = None if plans is None else (t, ctx, decision.gains, path, leaders, active, usable)
         self._v_prev, self._w_prev = v, w
         self._last = (t, ds, active.since)
         info = StepInfo(t, e, decision.gains, ds.pose, ds.v_d, ds.w_d, v_raw, w_raw, sat, ds.status.value,
@@ -190,10 +191,14 @@ class FollowerController:
     def plan(self) -> Plan | None:
         """This follower's plan after the last :meth:`step` that was given the team's plans (else None): the
         commands of its law with the chosen gains along the desired path it predicted (from its leaders' plans
-        where it had them; else its desired motion extrapolated), starting with the command of that step."""
+        where it had them; else its desired motion extrapolated), starting with the command of that step. Unlike
+        the gain decision's path, a change of its relation within the horizon is in it: the plan says where the
+        robot will go."""
         if self._plan_inputs is None:
             return None
-        t, ctx, gains, path = self._plan_inputs
+        t, ctx, gains, path, leaders, active, plans = self._plan_inputs
+        if path is not None and self._changes_ahead(t, active):
+            path = self._rolled_path(t, leaders, active, plans, {}, False) or path
         if path is not None:
             vd, wd, inc = path
             pdt = self.policy.pred_dt(self.dt)
@@ -205,6 +210,12 @@ class FollowerController:
         vs, ws = closed_loop_commands(ctx.e, vd, wd, gains, dt=pdt, limits=self.limits, v_prev=ctx.v_prev,
                                       w_prev=ctx.w_prev, increments=inc)
         return Plan(self.name, t, pdt, tuple(vs.tolist()), tuple(ws.tolist()))
+
+    def _changes_ahead(self, t: float, active) -> bool:
+        """Whether this follower's relation changes within the policy's horizon from t (s)."""
+        end = t + self.policy.horizon_steps(self.dt) * self.policy.pred_dt(self.dt)
+        return any(t < s <= end and self.schedule.relation_at(self.name, s).since == s
+                   for s in self.schedule.switch_times())
 
     def _error_noise(self, own: Pose | RobotState, active, leaders: Mapping[str, RobotState]) -> tuple[float, float] | None:
         """(σ m, σ rad) of the noise in the measured tracking error from the estimates' covariances (own pose and
@@ -222,7 +233,7 @@ class FollowerController:
     def _team_path(self, t: float, leaders: Mapping[str, RobotState], active,
                    plans: Mapping[str, Plan] | None = None) -> tuple | None:
         """Desired path over the policy's horizon from a roll-out of the team (see :mod:`rhlf.formation.team`),
-        the robots with a usable plan along it."""
+        the robots with a usable plan along it, the relation in force now held over the horizon."""
         n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
         last, self._states = self._states, (t, leaders)
         guarded = active if self.guard.fallback_leader is not None else None
@@ -240,9 +251,17 @@ class FollowerController:
                     lim = self.leader_limits.get(r, self.limits)
                     a, al = lim.a_max, lim.alpha_max
                     rates[r] = (min(max((st.v - old.v) / span, -a), a), min(max((st.w - old.w) / span, -al), al))
+        return self._rolled_path(t, leaders, active, plans, rates, True)
+
+    def _rolled_path(self, t: float, leaders: Mapping[str, RobotState], active, plans, rates, hold: bool):
+        """:func:`desired_path` after :func:`predict_team` (None where a leader's state is missing)."""
+        n, pdt = self.policy.horizon_steps(self.dt), self.policy.pred_dt(self.dt)
         needed = active.new.leaders + (active.old.leaders if active.old is not None else ())
+        if not hold:
+            needed += tuple(r for r in self.leader_names if r not in needed)
         predicted = predict_team(self.schedule, t, leaders, needed, n, pdt, self.bearing, self.limits,
                                  rates=rates, robot_limits=self.leader_limits, plans=plans)
         if not all(r in predicted for r in needed):
             return None
-        return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing, guarded)
+        guarded = active if self.guard.fallback_leader is not None else None
+        return desired_path(self.schedule, self.name, t, predicted, n, pdt, self.bearing, guarded, hold)

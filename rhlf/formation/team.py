@@ -96,21 +96,42 @@ def predict_team(schedule: Schedule, t: float, states: Mapping[str, RobotState],
     return out
 
 
+def horizon_relations(schedule: Schedule, follower: str, t: float, n: int, dt: float,
+                      active: ActiveRelation | None = None, hold: bool = True) -> list[ActiveRelation]:
+    """The relation the follower's prediction tracks at t + k·dt (s), k = 0..n.
+
+    The schedule's while it is the relation in force at t (``active``, the near-singular SSOS fallback of
+    :mod:`rhlf.formation.degenerate`, in its place when given). With ``hold``, a change of relation inside the
+    horizon is not predicted: the relation of the last period before it is kept to the end. A gain decision
+    wants that: at a change its gains are chosen afresh (free of the Lyapunov rule), so gains held across the
+    change would be judged on errors they will never act on (and a posture that jumps, at a formation switch,
+    makes that judgement pick the gains of the next problem now, where on noisy estimates they shake the robot
+    out of its place). Without ``hold`` (a follower's published plan) the schedule is predicted as it is.
+    """
+    now = schedule.relation_at(follower, t)
+    out: list[ActiveRelation] = []
+    for k in range(n + 1):
+        rel = schedule.relation_at(follower, t + k * dt) if k else now
+        if rel.since == now.since:
+            if active is not None and rel.old is None:
+                rel = active
+        elif hold:
+            rel = out[-1]
+        out.append(rel)
+    return out
+
+
 def desired_path(schedule: Schedule, follower: str, t: float, predicted: Mapping[str, list[RobotState]], n: int,
-                 dt: float, bearing: BearingFrame,
-                 active: ActiveRelation | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 dt: float, bearing: BearingFrame, active: ActiveRelation | None = None,
+                 hold: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predicted v_d, ω_d per period (n,) and the desired posture's increments (n, 3) in its own frame.
 
-    ``predicted`` holds the leaders' predicted states for k = 0..n (from :func:`predict_team`). ``active``: the
-    relation the follower tracks now when it is not the schedule's (the near-singular SSOS fallback of
-    :mod:`rhlf.formation.degenerate`); it is kept while the schedule's relation stays the one it replaced.
+    ``predicted`` holds the leaders' predicted states for k = 0..n (from :func:`predict_team`); the relation at
+    each step is :func:`horizon_relations`' (``active`` and ``hold`` as there).
     """
     ds: list[DesiredState] = []
-    for k in range(n + 1):
+    for k, rel in enumerate(horizon_relations(schedule, follower, t, n, dt, active, hold)):
         leaders = {r: s[k] for r, s in predicted.items()}
-        rel = schedule.relation_at(follower, t + k * dt)
-        if active is not None and rel.since == active.since and rel.old is None:
-            rel = active
         ds.append(desired_state(rel, leaders, bearing))
     vd = np.array([d.v_d for d in ds[:n]])
     wd = np.array([d.w_d for d in ds[:n]])
@@ -166,14 +187,12 @@ def planned_path(schedule: Schedule, follower: str, t: float, states: Mapping[st
                  plans: Mapping[str, Plan], n: int, dt: float, bearing: BearingFrame, limits: Limits,
                  active: ActiveRelation | None = None,
                  robot_limits: Mapping[str, Limits] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """:func:`desired_path` in a few array operations, when it applies (else None): one relation over the whole
-    horizon (no switch or blend in it; ``active``, the SSOS fallback, if given) and every leader of it with a
-    usable plan, and for SSOS circles that meet all along. v_d and ω_d per period are those of the arcs the
-    increments describe."""
+    """:func:`desired_path` (with ``hold``) in a few array operations, when it applies (else None): no blend in
+    force at t (the relation then holds over the whole horizon; ``active``, the SSOS fallback, if given), every
+    leader of it with a usable plan, and for SSOS circles that meet all along. v_d and ω_d per period are those
+    of the arcs the increments describe."""
     rel = active if active is not None else schedule.relation_at(follower, t)
-    if rel.old is not None or schedule.index_at(t) != schedule.index_at(t + n * dt):
-        return None
-    if active is None and schedule.relation_at(follower, t + n * dt).old is not None:
+    if rel.old is not None:
         return None
     if not all(r in plans and r in states for r in rel.new.leaders):
         return None
