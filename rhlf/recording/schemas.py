@@ -147,14 +147,12 @@ def robot_entity(t: float, robot: str, index: int, x: float, y: float, theta: fl
             "spheres": [], "cylinders": [], "lines": [], "triangles": [], "texts": texts, "models": []}
 
 
+def desired_pose(control: Mapping[str, Any]) -> tuple[float, float, float] | None:
+    """The desired posture (x_d m, y_d m, theta_d rad) of a ``/NAME/control`` message, None while it has none."""
+    p = (control.get("x_d"), control.get("y_d"), control.get("theta_d"))
+    return None if any(v is None for v in p) else p
+
+
 def scene_update(entities: list[dict]) -> dict:
     """foxglove.SceneUpdate replacing the given entities (same ids replace the earlier ones)."""
     return {"deletions": [], "entities": entities}
-
-
-def finite_or_none(x) -> float | None:
-    """A JSON-safe number: None for NaN, infinity or a missing value."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None

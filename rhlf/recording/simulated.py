@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
+from rhlf.runtime.messages import control_fields
 
 from .meta import run_metadata
-from .schemas import finite_or_none, frame_transform, pose_in_frame, robot_entity, scene_update
+from .schemas import desired_pose, frame_transform, pose_in_frame, robot_entity, scene_update
 from .writer import McapRecorder
 
 
@@ -47,20 +47,18 @@ def record_simulation(result, path: str | Path, scenario_ref: str) -> Path:
                 x, y, th = (float(c) for c in result.poses[name][k])
                 v, w = (float(c) for c in result.commands[name][k])
                 v_m, w_m = (float(c) for c in result.commands[name][k - 1]) if k else (0.0, 0.0)
-                row = {"t": t, "t_schedule": t, "role": "follower" if name in follow else "leader",
-                       "state": "running", "reason": "", "v": v_m, "w": w_m, "v_cmd": v, "w_cmd": w,
-                       "x": x, "y": y, "theta": th, "x_true": x, "y_true": y, "theta_true": th}
-                extra = follow.get(name, {}).get(round(t, 9))
-                if extra:
-                    row.update({key: finite_or_none(val) for key, val in extra.items()})
+                fields = {"t": t, "x": x, "y": y, "theta": th, "x_true": x, "y_true": y, "theta_true": th,
+                          **follow.get(name, {}).get(round(t, 9), {})}
+                row = {"t": t, **control_fields("follower" if name in follow else "leader", "running", "", v_m, w_m,
+                                                v, w, fields)}
                 rec.write(f"/{name}/control", "rhlf.Control", t, row)
                 rec.write(f"/{name}/pose", "foxglove.PoseInFrame", t, pose_in_frame(t, x, y, th))
                 rec.write("/tf", "foxglove.FrameTransform", t, frame_transform(t, name, x, y, th))
                 entities.append(robot_entity(t, name, i, x, y, th))
-                if extra and np.isfinite(extra["x_d"]):
-                    rec.write(f"/{name}/desired", "foxglove.PoseInFrame", t,
-                              pose_in_frame(t, extra["x_d"], extra["y_d"], extra["theta_d"]))
-                    entities.append(robot_entity(t, name, i, extra["x_d"], extra["y_d"], extra["theta_d"], "desired"))
+                desired = desired_pose(row)
+                if desired is not None:
+                    rec.write(f"/{name}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, *desired))
+                    entities.append(robot_entity(t, name, i, *desired, "desired"))
             rec.write("/scene", "foxglove.SceneUpdate", t, scene_update(entities))
     finally:
         rec.close()

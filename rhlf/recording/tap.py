@@ -33,23 +33,17 @@ from __future__ import annotations
 
 import base64
 import logging
-import math
 from pathlib import Path
 from typing import Callable, Mapping
 
-from rhlf.runtime.messages import CONTROL_NUMBERS
+from rhlf.runtime.messages import control_fields, sip_fields
 from rhlf.runtime.observer import RunObserver
 
 from . import ros2
-from .schemas import finite_or_none, frame_transform, log_message, pose_in_frame, robot_entity, scene_update
+from .schemas import desired_pose, frame_transform, log_message, pose_in_frame, robot_entity, scene_update
 from .writer import McapRecorder
 
 log = logging.getLogger(__name__)
-
-#: The run-log row's numbers in ``/NAME/control`` (those of a telemetry message's ``control``, and the row's
-#: own measured and commanded rates).
-_ROW_NUMBERS = tuple(k for k in CONTROL_NUMBERS if k != "t_schedule") + ("v", "w", "v_cmd", "w_cmd")
-
 
 class LinkTap:
     """A robot link's capture into the recording (the interface of :class:`aria_link.link.CaptureWriter`):
@@ -172,22 +166,15 @@ class RunRecording(RunObserver):
     def _messages(self, name: str, i: int, role: str, t: float, sip, est, v_cmd: float, w_cmd: float, state: str,
                   reason: str, row: dict | None):
         """One cycle's messages (in the writer thread: the SIP, state and estimate are immutable snapshots)."""
-        if sip.pose is not None:        # None: a lost SIP, the cycle ran on the prediction
-            x, y, th = sip.pose
-            yield "json", f"/{name}/sip", "rhlf.Sip", t, {
-                "t": t, "t_robot": sip.t, "x": x, "y": y, "theta": th, "v": sip.v, "w": sip.w,
-                "left_wheel": sip.left_wheel, "right_wheel": sip.right_wheel, "battery": sip.battery,
-                "stalled": bool(sip.stalled), "motors_enabled": bool(sip.motors_enabled), "estop": bool(sip.estop),
-                "sonar": [finite_or_none(r) for r in sip.sonar]}
+        fields = sip_fields(sip)
+        if fields is not None:          # None: a lost SIP, the cycle ran on the prediction
+            yield "json", f"/{name}/sip", "rhlf.Sip", t, {"t": t, **fields}
             if self.ros2:
                 for n in sip.sonar_updated:
                     r = sip.sonar[n] if n < len(sip.sonar) else None
                     if r is not None:
                         yield "ros2", f"/ros/{name}/sonar", "sensor_msgs/Range", t, ros2.sonar_range(t, name, n, r)
-        control = {"t": t, "t_schedule": None if row is None else row["t"], "role": role, "state": state,
-                   "reason": reason, "v": sip.v, "w": sip.w, "v_cmd": v_cmd, "w_cmd": w_cmd}
-        if row is not None:
-            control.update({k: finite_or_none(row.get(k)) for k in _ROW_NUMBERS})
+        control = {"t": t, **control_fields(role, state, reason, sip.v, sip.w, v_cmd, w_cmd, row)}
         yield "json", f"/{name}/control", "rhlf.Control", t, control
         entities = []
         if est is not None:
@@ -201,10 +188,10 @@ class RunRecording(RunObserver):
             if self.ros2:
                 yield "ros2", f"/ros/{name}/odom", "nav_msgs/Odometry", t, ros2.odometry(
                     t, name, est.x_m, est.y_m, est.theta_rad, sip.v, sip.w, cov)
-        if row is not None and row.get("x_d") is not None and math.isfinite(row["x_d"]):
-            yield "json", f"/{name}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, row["x_d"], row["y_d"],
-                                                                                       row["theta_d"])
-            entities.append(robot_entity(t, name, i, row["x_d"], row["y_d"], row["theta_d"], "desired"))
+        desired = desired_pose(control)
+        if desired is not None:
+            yield "json", f"/{name}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, *desired)
+            entities.append(robot_entity(t, name, i, *desired, "desired"))
         if entities:
             yield "json", "/scene", "foxglove.SceneUpdate", t, scene_update(entities)
         if self.ros2:

@@ -474,44 +474,70 @@ def plan_body(robot: str, t0: float, dt: float, v, w, known: bool = True) -> dic
             "w": [round(float(x), PLAN_DECIMALS) for x in w], "known": bool(known)}
 
 
-def _r(x) -> float | None:
-    """``x`` rounded to :data:`TELEMETRY_DECIMALS`, None for None and non-finite values."""
+def _number(x, digits: int | None = None) -> float | None:
+    """``x`` as a float (rounded to ``digits`` decimals if given); None for None, a flag and non-finite values."""
     if x is None or isinstance(x, bool):
         return None
     x = float(x)
-    return round(x, TELEMETRY_DECIMALS) if x == x and abs(x) != float("inf") else None
+    if x != x or abs(x) == float("inf"):
+        return None
+    return x if digits is None else round(x, digits)
+
+
+def _r(x) -> float | None:
+    """``x`` rounded to :data:`TELEMETRY_DECIMALS`, None for None and non-finite values."""
+    return _number(x, TELEMETRY_DECIMALS)
 
 
 def _without_none(d: dict) -> dict:
     return {k: v for k, v in d.items() if v is not None}
 
 
-def telemetry_control(role: str, state: str, reason: str, v: float, w: float, v_cmd: float, w_cmd: float,
-                      row: Mapping[str, Any] | None) -> dict:
-    """A telemetry message's ``control`` object: measured (v m/s, w rad/s), the sent command and the run-log
-    ``row``'s numbers (its ``t`` is ``t_schedule``; missing, None or non-finite numbers are left out)."""
-    c = {"role": role, "state": state, "v": _r(v) or 0.0, "w": _r(w) or 0.0, "v_cmd": _r(v_cmd) or 0.0,
-         "w_cmd": _r(w_cmd) or 0.0}
-    if reason:
-        c["reason"] = reason[:500]
-    if row is not None:
-        c["t_schedule"] = _r(row.get("t"))
-        c.update((k, _r(row.get(k))) for k in CONTROL_NUMBERS if k != "t_schedule")
-    return _without_none(c)
+def control_fields(role: str, state: str, reason: str, v: float, w: float, v_cmd: float, w_cmd: float,
+                   row: Mapping[str, Any] | None, digits: int | None = None) -> dict:
+    """A control cycle's fields, as the recording's ``/NAME/control`` and a telemetry message's ``control`` carry
+    them: measured (v m/s, w rad/s), the sent command (m/s, rad/s) and the run-log ``row``'s numbers (its ``t`` is
+    ``t_schedule``; every one of :data:`CONTROL_NUMBERS`, None where missing or not finite, and all None before
+    the start, without a row); numbers rounded to ``digits`` decimals if given."""
+    c: dict[str, Any] = {"role": role, "state": state, "reason": reason[:500], "v": _number(v, digits) or 0.0,
+                         "w": _number(w, digits) or 0.0, "v_cmd": _number(v_cmd, digits) or 0.0,
+                         "w_cmd": _number(w_cmd, digits) or 0.0}
+    row = row or {}
+    c["t_schedule"] = _number(row.get("t"), digits)
+    c.update((k, _number(row.get(k), digits)) for k in CONTROL_NUMBERS if k != "t_schedule")
+    return c
 
 
-def telemetry_sip(sip) -> dict | None:
-    """A telemetry message's ``sip`` object from a decoded SIP (None for a lost SIP, which has no pose)."""
+def sip_fields(sip, digits: int | None = None) -> dict | None:
+    """A decoded SIP's fields, as the recording's ``/NAME/sip`` and a telemetry message's ``sip`` carry them:
+    its time on the robot's link clock (``t_robot``, s), odometry pose (m, rad), v (m/s), w (rad/s), wheel speeds
+    (m/s), battery (V), flags and sonar ranges (m, None where unknown); None for a lost SIP (no pose)."""
     if getattr(sip, "pose", None) is None:
         return None
     x, y, th = sip.pose
-    p = {"t_robot": _r(sip.t), "x": _r(x), "y": _r(y), "theta": _r(th), "v": _r(sip.v), "w": _r(sip.w),
-         "left_wheel": _r(getattr(sip, "left_wheel", None)), "right_wheel": _r(getattr(sip, "right_wheel", None)),
-         "battery": _r(getattr(sip, "battery", None))}
-    p = _without_none(p)
+    p: dict[str, Any] = {"t_robot": _number(sip.t, digits), "x": _number(x, digits), "y": _number(y, digits),
+                         "theta": _number(th, digits), "v": _number(sip.v, digits), "w": _number(sip.w, digits)}
+    p.update((k, _number(getattr(sip, k, None), digits)) for k in ("left_wheel", "right_wheel", "battery"))
     p.update((k, bool(getattr(sip, k, False))) for k in SIP_FLAGS)
-    p["sonar"] = [_r(r) for r in list(getattr(sip, "sonar", ()) or ())[:MAX_SONARS]]
+    p["sonar"] = [_number(r, digits) for r in list(getattr(sip, "sonar", ()) or ())[:MAX_SONARS]]
     return p
+
+
+def telemetry_control(role: str, state: str, reason: str, v: float, w: float, v_cmd: float, w_cmd: float,
+                      row: Mapping[str, Any] | None) -> dict:
+    """A telemetry message's ``control`` object: :func:`control_fields` rounded to :data:`TELEMETRY_DECIMALS`,
+    without the numbers that are None and without an empty reason."""
+    c = _without_none(control_fields(role, state, reason, v, w, v_cmd, w_cmd, row, TELEMETRY_DECIMALS))
+    if not c["reason"]:
+        del c["reason"]
+    return c
+
+
+def telemetry_sip(sip) -> dict | None:
+    """A telemetry message's ``sip`` object: :func:`sip_fields` rounded to :data:`TELEMETRY_DECIMALS`, without
+    the numbers that are None (the sonar list keeps its unknown ranges); None for a lost SIP."""
+    p = sip_fields(sip, TELEMETRY_DECIMALS)
+    return None if p is None else _without_none(p)
 
 
 def telemetry_fix(body: Mapping[str, Any], sender: str, outcome: Any) -> dict:
