@@ -4,15 +4,12 @@ receives every channel while the run goes on; ``rhlf collect`` merges the proces
 time-ordered file."""
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
 import socket
-import struct
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -21,11 +18,13 @@ import pytest
 pytest.importorskip("zenoh", reason="the lab layout needs the Zenoh bus (the 'team' extra)")
 pytest.importorskip("mcap")
 pytest.importorskip("foxglove")
-ws_client = pytest.importorskip("websockets.sync.client")
+pytest.importorskip("websockets.sync.client")
 
 from aria_link.clock import RealClock  # noqa: E402
 from aria_link.emulator import Emulator, RobotSpec  # noqa: E402
 from rhlf.recording import reader  # noqa: E402
+
+from foxglove_client import FoxgloveClient  # noqa: E402
 
 pytestmark = [pytest.mark.realtime, pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")]
 
@@ -135,60 +134,16 @@ port = "{self.emu.urls['R2']}"
         self.emu.close()
 
 
-class FoxgloveClient:
-    """A Foxglove WebSocket client that subscribes to every channel advertised and counts messages per topic."""
+class LabClient(FoxgloveClient):
+    """Also counts the ``/R2/control`` messages with tracking errors (numbers)."""
 
     def __init__(self, url: str) -> None:
-        self.ws = ws_client.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10,
-                                    max_size=None)
-        self.topics: dict[int, str] = {}
-        self.subs: dict[int, str] = {}
-        self.received: dict[str, int] = {}
-        self.schemas: dict[str, str] = {}
-        self.last: dict[str, dict] = {}
-        """Each topic's latest message (decoded)."""
         self.tracking = 0
-        """``/R2/control`` messages with tracking errors (numbers) received."""
-        self.decoded_ok = True
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._main, daemon=True)
-        self.thread.start()
+        super().__init__(url)
 
-    def _main(self) -> None:
-        while not self.stop.is_set():
-            try:
-                data = self.ws.recv(timeout=0.5)
-            except TimeoutError:
-                continue
-            except Exception:  # noqa: BLE001 - the server went away
-                return
-            if isinstance(data, str):
-                msg = json.loads(data)
-                if msg.get("op") == "advertise":
-                    subs = []
-                    for ch in msg["channels"]:
-                        self.topics[ch["id"]] = ch["topic"]
-                        self.schemas[ch["topic"]] = ch.get("schemaName", "")
-                        sid = len(self.subs) + 1
-                        self.subs[sid] = ch["topic"]
-                        subs.append({"id": sid, "channelId": ch["id"]})
-                    self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-            elif data and data[0] == 1:
-                sid, _t = struct.unpack_from("<IQ", data, 1)
-                topic = self.subs.get(sid, "?")
-                try:
-                    self.last[topic] = json.loads(data[13:])
-                except ValueError:
-                    self.decoded_ok = False
-                if topic == "/R2/control" and all(isinstance(self.last[topic].get(k), float)
-                                                  for k in ("e_x", "e_y", "e_theta", "k_x")):
-                    self.tracking += 1
-                self.received[topic] = self.received.get(topic, 0) + 1
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.ws.close()
+    def on_message(self, topic: str, message: dict) -> None:
+        if topic == "/R2/control" and all(isinstance(message.get(k), float) for k in ("e_x", "e_y", "e_theta", "k_x")):
+            self.tracking += 1
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +160,7 @@ def lab_run(tmp_path_factory):
                  60, "the viewer serving")
         assert viewer.poll() is None, lab.text(viewer)
         port = int(re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)).group(1))
-        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        client = LabClient(f"ws://127.0.0.1:{port}")
         lab.wait(lambda: (TELEMETRY <= set(client.received) and client.tracking >= 5)
                  or any(a.poll() is not None for a in agents), 90, "the agents' telemetry received")
         lab.live_client = {"schemas": dict(client.schemas), "last": dict(client.last), "tracking": client.tracking,

@@ -7,8 +7,8 @@ recording and a live run): a robot's posture into ``/NAME/pose``, ``/NAME/estima
 diagonal from the posture's standard deviations), ``/tf`` and ``/scene``; its status into ``/NAME/state``; a
 camera fix into ``/NAME/fix`` (outcome ``sent``);
 a preflight report's clock offset into ``/NAME/clock``; an agent's ``telemetry`` into ``/NAME/control`` (the
-run-log row: command, tracking errors, gains, desired posture and motion, timings), ``/NAME/desired``,
-``/NAME/sip`` (the decoded SIP) and ``/NAME/fix`` with the estimator's verdict (once a robot's telemetry is
+run-log row: command, tracking errors, gains, desired posture and motion, timings), ``/NAME/desired`` and the
+desired posture's outline on ``/scene``, ``/NAME/sip`` (the decoded SIP) and ``/NAME/fix`` with the estimator's verdict (once a robot's telemetry is
 heard, its fixes come from there only); and every message into ``/bus/KIND/SENDER``. Only the raw link bytes
 stay in each process's recording. Served on loopback unless told otherwise
 (the protocol has no authentication: another address only on a trusted network).
@@ -21,7 +21,7 @@ import threading
 
 from rhlf.runtime.messages import CONTROL_NUMBERS
 
-from .schemas import SCHEMAS, frame_transform, pose_in_frame, robot_entity, scene_update
+from .schemas import SCHEMAS, desired_pose, frame_transform, pose_in_frame, robot_entity, scene_update
 
 log = logging.getLogger(__name__)
 
@@ -99,14 +99,21 @@ class LiveView:
         if c is not None:
             control = {"t": t, "t_schedule": None, "reason": "", **{k: None for k in CONTROL_NUMBERS}, **c}
             self._send(f"/{robot}/control", "rhlf.Control", t, control)
-            if c.get("x_d") is not None and c.get("y_d") is not None and c.get("theta_d") is not None:
-                self._send(f"/{robot}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, c["x_d"], c["y_d"],
-                                                                                           c["theta_d"]))
+            desired = desired_pose(control)
+            if desired is not None:     # as the recording: the desired posture, and its outline on the floor
+                self._send(f"/{robot}/desired", "foxglove.PoseInFrame", t, pose_in_frame(t, *desired))
+                self._send("/scene", "foxglove.SceneUpdate", t, scene_update(
+                    [robot_entity(t, robot, self._robot_index(robot), *desired, "desired")]))
         if p is not None:
             self._send(f"/{robot}/sip", "rhlf.Sip", t, {"t": t, "left_wheel": 0.0, "right_wheel": 0.0,
                                                         "battery": 0.0, **p})
         if f is not None:
             self._send(f"/{robot}/fix", "rhlf.Fix", t, {"t": t, "theta": None, "camera": "", **f})
+
+    def _robot_index(self, robot: str) -> int:
+        """The robot's colour index (in the order robots are first heard)."""
+        with self._lock:
+            return self._index.setdefault(robot, len(self._index))
 
     def _posture(self, robot: str, b: dict) -> None:
         t, x, y, th = b["t_pose"], b["x"], b["y"], b["theta"]
@@ -114,7 +121,7 @@ class LiveView:
         cov = [0.0] * 9
         for i in range(3):
             cov[4 * i] = float(std[i]) ** 2
-        i = self._index.setdefault(robot, len(self._index))
+        i = self._robot_index(robot)
         self._send(f"/{robot}/pose", "foxglove.PoseInFrame", t, pose_in_frame(t, x, y, th))
         self._send(f"/{robot}/estimate", "rhlf.Estimate", t,
                    {"t": t, "x": x, "y": y, "theta": th, "v": b["v"], "w": b["w"], "covariance": cov})
