@@ -18,6 +18,7 @@ Boards (checkerboard, ChArUco) for intrinsic calibration are rendered on any pla
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -35,6 +36,7 @@ __all__ = ["Body", "Occluder", "RenderSettings", "SyntheticCamera", "robot_bodie
 DEFAULT_TOP_RADIUS_M = 0.18
 _PAPER_SCALE = 1.5          # the white square around a marker, in marker sides
 _BLACK, _WHITE, _TOP, _SIDE = 25.0, 235.0, 60.0, 85.0
+_FAR_M = 1e6            # where a sample's ray misses a plane: far from every body
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,19 @@ def robot_bodies(poses: dict[str, tuple[float, float, float]], markers: MarkerSe
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _undistorted_grid(image_size: tuple[int, int], K: tuple[float, ...], dist: tuple[float, ...]) -> np.ndarray:
+    """Undistorted normalised coordinates (h, w, 2) of every pixel of a camera with these intrinsics (cached:
+    cameras of one make differ only in their pose, and Newton's method over a whole frame takes a while).
+    Read only."""
+    model = CameraModel(image_size, np.reshape(K, (3, 3)), np.asarray(dist), np.eye(3), np.zeros(3))
+    w, h = image_size
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    xy = model.undistort(model.from_pixels(np.stack([u, v], axis=-1)))
+    xy.setflags(write=False)
+    return xy
+
+
 class SyntheticCamera:
     """Renders images of :class:`Body` lists through ``model`` (see the module docstring)."""
 
@@ -114,11 +129,10 @@ class SyntheticCamera:
         self.settings = settings
         self._dictionary = aruco_dictionary(dictionary)
         self._bits = int(self._dictionary.markerSize) + 2
-        self._codes: dict[int, np.ndarray] = {}
+        self._papers: dict[int, np.ndarray] = {}
         self.frames = 0
         w, h = model.image_size
-        u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-        xy = model.undistort(model.from_pixels(np.stack([u, v], axis=-1)))
+        xy = _undistorted_grid(model.image_size, tuple(model.K.ravel()), tuple(model.dist))
         self._xn = xy[..., 0].astype(np.float32)
         self._yn = xy[..., 1].astype(np.float32)
         self._gain = self._lighting(w, h).astype(np.float32)
@@ -150,13 +164,18 @@ class SyntheticCamera:
         grain = ((cell ^ (cell >> 13)) * 1274126177 & 0xFF) / 255.0 - 0.5
         return grey + 12.0 * grain
 
-    def _code(self, marker_id: int) -> np.ndarray:
-        code = self._codes.get(marker_id)
-        if code is None:
-            img = cv2.aruco.generateImageMarker(self._dictionary, marker_id, self._bits, borderBits=1)
+    def _paper(self, marker_id: int) -> np.ndarray:
+        """The marker on its white square as a texture of quarter bits: ``6·bits`` texels a side, the code's
+        ``4·bits`` texels in the middle (every bit edge on a texel edge, so a nearest look-up is exact)."""
+        paper = self._papers.get(marker_id)
+        if paper is None:
+            k = self._bits
+            img = cv2.aruco.generateImageMarker(self._dictionary, marker_id, k, borderBits=1)
             code = np.where(img > 127, _WHITE, _BLACK).astype(np.float32)
-            self._codes[marker_id] = code
-        return code
+            paper = np.full((6 * k, 6 * k), _WHITE, np.float32)
+            paper[k:5 * k, k:5 * k] = np.repeat(np.repeat(code, 4, 0), 4, 1)
+            self._papers[marker_id] = paper
+        return paper
 
     # ------------------------------------------------------------------ rendering
     def render(self, bodies: Sequence[Body], occluders: Sequence[Occluder] = (), frame: int | None = None) -> np.ndarray:
@@ -200,20 +219,32 @@ class SyntheticCamera:
         yn = cv2.remap(self._yn, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return xn, yn
 
-    def _on_plane(self, xn: np.ndarray, yn: np.ndarray, z_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Floor (x, y) where the sample rays meet the plane at height ``z_m``."""
-        R, c = self.model.R, self.model.centre_m
-        dx = R[0, 0] * xn + R[1, 0] * yn + R[2, 0]
-        dy = R[0, 1] * xn + R[1, 1] * yn + R[2, 1]
-        dz = R[0, 2] * xn + R[1, 2] * yn + R[2, 2]
+    def _directions(self, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Floor-frame directions (not normalised; the dtype of ``xn``) of the rays through normalised camera
+        coordinates."""
+        R = self.model.R.tolist()
+        return (R[0][0] * xn + R[1][0] * yn + R[2][0], R[0][1] * xn + R[1][1] * yn + R[2][1],
+                R[0][2] * xn + R[1][2] * yn + R[2][2])
+
+    def _hit(self, rays: tuple[np.ndarray, np.ndarray, np.ndarray], z_m: float, miss: float = np.nan,
+             origin: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+        """Floor (x, y) relative to ``origin`` (m) where ``rays`` meet the plane at height ``z_m``; ``miss``
+        where they do not."""
+        cx, cy, cz = self.model.centre_m.tolist()
+        dx, dy, dz = rays
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = (z_m - c[2]) / dz
-        s = np.where(s > 0, s, np.nan)
-        return c[0] + s * dx, c[1] + s * dy
+            s = (z_m - cz) / dz
+        ok = s > 0
+        return np.where(ok, (cx - origin[0]) + s * dx, miss), np.where(ok, (cy - origin[1]) + s * dy, miss)
+
+    def _on_plane(self, xn: np.ndarray, yn: np.ndarray, z_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Floor (x, y) where the sample rays meet the plane at height ``z_m`` (NaN where they do not)."""
+        return self._hit(self._directions(xn, yn), z_m)
 
     def _downsample(self, samples: np.ndarray, r: _Region) -> np.ndarray:
-        n = self.settings.supersample
-        return samples.reshape(r.y1 - r.y0, n, r.x1 - r.x0, n).mean(axis=(1, 3))
+        # the mean of each pixel's n × n samples (an area resize by a whole factor is exactly that)
+        return cv2.resize(samples.astype(np.float32, copy=False), (r.x1 - r.x0, r.y1 - r.y0),
+                          interpolation=cv2.INTER_AREA)
 
     def _poses_during_exposure(self, b: Body) -> list[tuple[float, float, float]]:
         s = self.settings
@@ -234,41 +265,47 @@ class SyntheticCamera:
         r = self._region(corners)
         if r is None:
             return
-        xn, yn = self._samples(r)
+        rays = self._directions(*self._samples(r))
         n = self.settings.supersample
         under = np.repeat(np.repeat(img[r.y0:r.y1, r.x0:r.x1] / self._gain[r.y0:r.y1, r.x0:r.x1], n, 0), n, 1)
-        top_x, top_y = self._on_plane(xn, yn, b.height_m)
-        floor_x, floor_y = self._on_plane(xn, yn, 0.0) if b.radius_m > 0 else (None, None)
-        acc = np.zeros_like(xn, dtype=np.float32)
+        top = self._local(rays, b.height_m, b)
+        floor = self._local(rays, 0.0, b) if b.radius_m > 0 else None
+        acc = np.zeros_like(under)
         for x, y, th in poses:
-            acc += self._body_samples(b, x, y, th, top_x, top_y, floor_x, floor_y, under)
+            acc += self._body_samples(b, x - b.x_m, y - b.y_m, th, top, floor, under)
         region = self._downsample(acc / len(poses), r) * self._gain[r.y0:r.y1, r.x0:r.x1]
         img[r.y0:r.y1, r.x0:r.x1] = region
 
-    def _body_samples(self, b: Body, x: float, y: float, th: float, top_x: np.ndarray, top_y: np.ndarray,
-                      floor_x: np.ndarray | None, floor_y: np.ndarray | None, under: np.ndarray) -> np.ndarray:
+    def _local(self, rays: tuple[np.ndarray, np.ndarray, np.ndarray], z_m: float,
+               b: Body) -> tuple[np.ndarray, np.ndarray]:
+        """Where ``rays`` (float32) meet the plane at height ``z_m``, relative to ``b``'s pose (m, float32: the
+        region is small, so single precision is exact to well under a micrometre)."""
+        return self._hit(rays, z_m, _FAR_M, (b.x_m, b.y_m))
+
+    def _body_samples(self, b: Body, dx: float, dy: float, th: float, top: tuple[np.ndarray, np.ndarray],
+                      floor: tuple[np.ndarray, np.ndarray] | None, under: np.ndarray) -> np.ndarray:
+        """The samples of ``b`` at pose (x, y, θ) (m, rad; x, y relative to its pose, as ``top`` and ``floor``
+        are) over ``under``: its side on the floor, its top, the marker's paper and code (looked up in
+        :meth:`_paper` by the samples' place on the marker)."""
         out = under.copy()
-        if b.radius_m > 0:
-            on_top = (top_x - x) ** 2 + (top_y - y) ** 2 <= b.radius_m ** 2
-            side = ~on_top & ((floor_x - x) ** 2 + (floor_y - y) ** 2 <= b.radius_m ** 2)
-            out[side] = _SIDE
-            out[on_top] = _TOP
+        tx, ty = top
+        if floor is not None:
+            r2 = b.radius_m ** 2
+            out[(floor[0] - dx) ** 2 + (floor[1] - dy) ** 2 <= r2] = _SIDE
+            out[(tx - dx) ** 2 + (ty - dy) ** 2 <= r2] = _TOP
         if b.marker_id is None:
             return out
         cu, su = math.cos(th), math.sin(th)
-        mx, my = x + b.offset_m * cu, y + b.offset_m * su
-        px, py = top_x - mx, top_y - my
-        up = px * cu + py * su                   # along the heading: the marker's up
-        right = px * su - py * cu                # the marker's right
-        half = 0.5 * _PAPER_SCALE * self.side_m
-        paper = (np.abs(up) <= half) & (np.abs(right) <= half)
-        out[paper] = _WHITE
-        code = self._code(b.marker_id)
-        k = self._bits
-        col = np.floor((right / self.side_m + 0.5) * k)
-        row = np.floor((0.5 - up / self.side_m) * k)
-        inside = (col >= 0) & (col < k) & (row >= 0) & (row < k)
-        out[inside] = code[row[inside].astype(np.intp), col[inside].astype(np.intp)]
+        mx, my = dx + b.offset_m * cu, dy + b.offset_m * su        # the marker's centre
+        k = 4 * self._bits / self.side_m                            # texels of the paper per m
+        # texel coordinates (column along the marker's right, row down from its top edge) less half a texel,
+        # as the marker's right = (p - m)·(sin θ, -cos θ) and up = (p - m)·(cos θ, sin θ) make them: remap's
+        # nearest look-up rounds, so this takes the texel the sample is in; outside the paper nothing changes
+        c0 = 3 * self._bits - 0.5
+        col = cv2.addWeighted(tx, k * su, ty, -k * cu, c0 - k * (mx * su - my * cu))
+        row = cv2.addWeighted(tx, -k * cu, ty, -k * su, c0 + k * (mx * cu + my * su))
+        cv2.remap(self._paper(b.marker_id), col, row, cv2.INTER_NEAREST, dst=out,
+                  borderMode=cv2.BORDER_TRANSPARENT)
         return out
 
     def _draw_occluder(self, img: np.ndarray, o: Occluder) -> None:
