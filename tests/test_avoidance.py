@@ -74,6 +74,19 @@ def test_a_column_follower_does_not_brake_for_its_own_leader():
     assert close.scale < 0.5 and not close.blocked       # held back by a teammate, not by the walls
 
 
+def test_a_robot_turning_hard_still_brakes_for_a_teammate_straight_ahead():
+    # a teammate 0.15 m ahead-left of the body; the robot spins right at 1.6 rad/s, so the path turned by half
+    # its heading change over a second (0.8 rad) passes it, but a robot braking may not hold its turn
+    mate = [(0.25 + 0.25 + 0.15, 0.25)]
+    turning = avoid(0.35, -1.6, [], mate, BODY, S)
+    assert turning.gap_m == pytest.approx(avoid(0.35, 0.0, [], mate, BODY, S).gap_m)
+    assert S.stop_distance(turning.v) <= turning.gap_m + 1e-9 and turning.v < 0.3
+    assert avoid(0.35, -1.6, [], [(0.7, 1.0)], BODY, S).scale == 1.0      # beside the path: left alone
+    # an obstacle the same way: the straight corridor counts for walls too
+    wall = avoid(0.35, -1.6, [(0.7, 0.2)], [], BODY, S)
+    assert wall.gap_m == pytest.approx(0.7 - math.sqrt(0.25 ** 2 - 0.2 ** 2)) and wall.scale < 1.0
+
+
 def test_deflection_turns_away_from_what_blocks_the_way():
     right_front = [(0.55, -0.2)]
     assert avoid(0.3, 0.0, right_front, [], BODY, S).deflect_radps > 0.0     # turns left

@@ -8,7 +8,8 @@ points in its own frame, and its teammates' broadcast positions in the same fram
   teammate's body (``teammate_radius_m`` about its broadcast position) in the robot's path.
 * The **stop distance** at speed v is d(v) = v²/(2·a) + v·t_r + margin, a the robot's deceleration limit,
   t_r the reaction time (a control cycle and the sonar's age). Ahead of the robot (the points in its path, a
-  corridor of its width plus ``side_margin_m``, turned by half the heading change over a second) the gap g
+  corridor of its width plus ``side_margin_m``, straight and turned by half the heading change over a second:
+  a robot turning hard may not hold its turn while it brakes) the gap g
   to the nearest obstacle bounds the speed twice: to the v with d(v) = g (so it stops at the stop distance),
   and to g / ``ttc_s`` (the time to collision never below ``ttc_s``). The command is scaled by the smaller
   ratio; rotation in place stays free.
@@ -122,17 +123,27 @@ def split_echoes(echoes: Sequence[tuple[float, float]], teammates: Sequence[tupl
     return obstacles, mates
 
 
+def _in_path_frames(points: Sequence[tuple[float, float]], v: float, w: float) -> list[tuple[float, float]]:
+    """The points (robot frame, m) in the frames of the robot's path: x along it, y across, for the straight
+    path and the one turned by half the heading change over a second (ahead, behind when reversing). Both
+    count: a robot turning hard may not hold its turn while it brakes, so what is straight ahead is in its way."""
+    sign = 1.0 if v >= 0.0 else -1.0
+    turn = 0.5 * w * sign
+    turns = (0.0, turn) if abs(turn) > 1e-9 else (0.0,)
+    out = []
+    for a in turns:
+        c, sn = math.cos(a), math.sin(a)
+        out += [(c * sign * x + sn * sign * y, -sn * sign * x + c * sign * y) for x, y in points]
+    return out
+
+
 def gap_ahead(points: Sequence[tuple[float, float]], radius: float, v: float, w: float,
               s: SafetySettings) -> float:
-    """Gap (m) from the body's front (back when reversing) to the nearest point in its path; inf when free."""
-    sign = 1.0 if v >= 0.0 else -1.0
-    turn = 0.5 * w * sign          # half the heading change over a second: the path's mean direction
-    c, sn = math.cos(turn), math.sin(turn)
+    """Gap (m) from the body's front (back when reversing) to the nearest point in its path (the corridor of
+    its width plus ``side_margin_m``, straight and turned as :func:`_in_path_frames`); inf when free."""
     best = math.inf
     half = radius + s.side_margin_m
-    for x, y in points:
-        x, y = sign * x, sign * y
-        ax, ay = c * x + sn * y, -sn * x + c * y
+    for ax, ay in _in_path_frames(points, v, w):
         if ax > 0.0 and abs(ay) < half:
             along = ax - math.sqrt(max(radius * radius - ay * ay, 0.0))
             best = min(best, max(along, 0.0))
@@ -142,15 +153,10 @@ def gap_ahead(points: Sequence[tuple[float, float]], radius: float, v: float, w:
 def gap_to_discs(centres: Sequence[tuple[float, float]], radius: float, other_radius: float, v: float, w: float,
                  s: SafetySettings) -> float:
     """Gap (m) from the body to the nearest round body of ``other_radius`` (centres in the robot frame) in its
-    path (ahead, behind when reversing; turned as :func:`gap_ahead`); inf when none is in the way."""
-    sign = 1.0 if v >= 0.0 else -1.0
-    turn = 0.5 * w * sign
-    c, sn = math.cos(turn), math.sin(turn)
+    path (ahead, behind when reversing; straight and turned as :func:`gap_ahead`); inf when none is in the way."""
     reach = radius + other_radius
     best = math.inf
-    for x, y in centres:
-        x, y = sign * x, sign * y
-        ax, ay = c * x + sn * y, -sn * x + c * y
+    for ax, ay in _in_path_frames(centres, v, w):
         if ax > 0.0 and abs(ay) < reach + s.teammate_side_margin_m:
             side = min(abs(ay), reach)
             best = min(best, max(ax - math.sqrt(reach * reach - side * side), 0.0))
