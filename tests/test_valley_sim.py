@@ -43,8 +43,10 @@ def test_no_contact_and_every_follower_back_in_formation_within_20_s_of_the_last
 
 
 @pytest.mark.slow
-def test_no_robot_gets_closer_to_a_wall_ahead_than_its_stop_distance(valley):
+def test_no_robot_gets_closer_to_a_wall_or_a_teammate_ahead_than_its_stop_distance(valley):
     assert min(valley.world.stop_margin_m.values()) >= 0.0, valley.world.stop_margin_m
+    # teammates too, while they reshape the team: a teammate could stop at once, so none is nearer than that
+    assert min(valley.world.teammate_stop_margin_m.values()) >= -1e-9, valley.world.teammate_stop_margin_m
     assert min(valley.world.clearance_m.values()) > 0.0
     # the layer did work: the followers were deflected along the bend's walls, and say so
     assert any(valley.world.episodes[r] for r in valley.logs)

@@ -73,9 +73,9 @@ class FollowerLog:
 class WorldLog:
     """What the world saw in a run with bodies (:func:`simulate` ``bodies``): contacts ((t s, robot, other or
     "wall")), each robot's least clearance to anything (m), its least gap straight ahead to a wall while moving
-    beyond its stop distance at its speed (m; negative: closer than the stop distance) and the same to a
-    teammate's body, the safety layer's episodes per robot, and the team's switches to and from the column
-    ((schedule time s, formation))."""
+    beyond the stop distance of the speed it is sent (m, at each command, from the poses it was decided at;
+    negative: closer than the stop distance) and the same to a teammate's body as it stands, the safety
+    layer's episodes per robot, and the team's switches to and from the column ((schedule time s, formation))."""
 
     contacts: list = field(default_factory=list)
     clearance_m: dict = field(default_factory=dict)
@@ -249,7 +249,7 @@ def simulate(scenario: Scenario, gains: str = "fast", bearing: BearingFrame | st
                 poses[r] = arc_step(poses[r], vr, wr, dt)
             vel = {r: new_vel.get(r, (0.0, 0.0)) for r in poses}
             if guard is not None:
-                guard.after_move(t + dt, poses, vel)
+                guard.after_move(t + dt, poses)
     if guard is None:
         return SimResult(scenario, gains, frame, times, traj, cmds, logs)
     return SimResult(scenario, gains, frame, times, traj, cmds, logs, guard.schedule, guard.finish())
@@ -284,6 +284,7 @@ class _Guard:
             v, w, _ = saturate(a.v, a.w, *vel[r], self.dt, self.limits)
             new_vel[r] = (v, w)
             reports[r] = RoomReport(a.width_m, a.blocked)
+            self._stop_margins(t, r, poses, v)
         if self.watch is None:
             return None
         new = self.watch.update(t, reports)
@@ -291,22 +292,25 @@ class _Guard:
             self.schedule = new
         return new
 
-    def after_move(self, t: float, poses: Mapping[str, Pose], vel: Mapping) -> None:
+    def _stop_margins(self, t: float, r: str, poses: Mapping[str, Pose], v: float) -> None:
+        """Robot r's gaps straight ahead to a wall and to a teammate's body beyond the stop distance of the speed
+        v (m/s) it is sent at t (s), from the poses the command was decided at (docs/control.md section 6)."""
+        if abs(v) <= 0.01:
+            return
+        lg = self.log
+        stop = self.layers[r].settings.stop_distance(v)
+        m = self.world.gap_along(r, poses, v, robots=False) - stop
+        if m < lg.stop_margin_m[r]:
+            lg.stop_margin_m[r] = m
+            lg.worst[r] = (t, v, m + stop)
+        mate = self.world.gap_along(r, poses, v, walls=False) - stop
+        lg.teammate_stop_margin_m[r] = min(lg.teammate_stop_margin_m[r], mate)
+
+    def after_move(self, t: float, poses: Mapping[str, Pose]) -> None:
         """Contacts and clearances once every robot has moved to its pose at t (s)."""
         self.world.record_contacts(t, poses)
         for r in poses:
-            gap = self.world.clearance(r, poses)
-            lg = self.log
-            lg.clearance_m[r] = min(lg.clearance_m[r], gap)
-            v = vel[r][0]
-            if abs(v) > 0.01:
-                stop = self.layers[r].settings.stop_distance(v)
-                m = self.world.gap_along(r, poses, v, robots=False) - stop
-                if m < lg.stop_margin_m[r]:
-                    lg.stop_margin_m[r] = m
-                    lg.worst[r] = (t, v, m + stop)
-                mate = self.world.gap_along(r, poses, v, walls=False) - stop
-                lg.teammate_stop_margin_m[r] = min(lg.teammate_stop_margin_m[r], mate)
+            self.log.clearance_m[r] = min(self.log.clearance_m[r], self.world.clearance(r, poses))
 
     def finish(self) -> WorldLog:
         for layer in self.layers.values():
