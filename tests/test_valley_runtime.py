@@ -37,6 +37,66 @@ def test_a_leader_e_stopped_mid_column_causes_no_rear_contact():
     assert all(abs(v) < 0.02 for v in speeds.values()), speeds
 
 
+class _Rows:
+    """A run log that keeps its rows in memory."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def write(self, row) -> None:
+        self.rows.append(dict(row))
+
+
+WALL_AHEAD = """
+name = "wall_ahead"
+dt = 0.1
+duration = 20.0
+group_leader = "R1"
+walls = [[2.5, -2.0, 2.5, 2.0]]
+[robots]
+R1 = { x = 0.0, y = 0.0, theta_deg = 0.0, profile = "amigo-sh" }
+R2 = { x = -0.9, y = 0.0, theta_deg = 0.0, profile = "p3dx-sh" }
+[[leader]]
+t0 = 0.0
+t1 = 20.0
+v = 0.3
+w = 0.0
+[formations.column]
+R2 = { kind = "sbos", leader = "R1", l = 0.9, psi_deg = 180.0 }
+[[schedule]]
+t = 0.0
+formation = "column"
+[[phases]]
+name = "run"
+t0 = 0.0
+t1 = 20.0
+"""
+
+
+def test_the_run_log_keeps_the_command_the_safety_layer_sent(tmp_path):
+    path = tmp_path / "wall_ahead.toml"
+    path.write_text(WALL_AHEAD)
+    log = _Rows()
+    with EmulatedTeam(load_scenario(path), TeamSettings(gains="fast"), log) as team:
+        robot = team.robots["R1"]
+        sent = []
+        drive = robot.set_velocity
+
+        def recorded(v, w=0.0):
+            out = drive(v, w)
+            sent.append(out[0])
+            return out
+
+        robot.set_velocity = recorded
+        team.run(12.0)
+        x_end = team.emulator.true_poses()["R1"][0]
+    logged = [r["v_cmd"] for r in log.rows if r["robot"] == "R1"]
+    assert 2.5 - 0.18 - 0.2 < x_end < 2.5 - 0.18            # the leader's program drove on; the layer stopped it
+    assert logged[-1] == pytest.approx(0.0, abs=0.002) and max(logged) > 0.25
+    # one row per command after the start, each the command the robot was sent (rounded to whole mm/s there)
+    assert len(logged) > 100 and sent[-len(logged):] == pytest.approx(logged, abs=0.0015)
+
+
 def test_agents_report_the_room_their_sonar_sees():
     scenario = load_scenario(DATA / "column_estop.toml")
     with EmulatedTeam(scenario, TeamSettings(gains="fast")) as team:

@@ -54,7 +54,7 @@ import socket
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 from aria_link.client.state import LinkState
@@ -560,6 +560,7 @@ class RobotAgent:
         if self.guard is not None and own is not None and (v or w):
             goal = (d.row["x_d"], d.row["y_d"]) if "x_d" in d.row else None
             v, w = self.guard.adjust(t_team, own, getattr(sip, "sonar", None), v, w, self.team, goal)
+            d = replace(d, v=v, w=w)       # the log and the recording keep the command sent
         if self.robot.link_state is LinkState.CONNECTED:
             self._send(v, w)
         latency = time.monotonic() - t_read
