@@ -2,8 +2,9 @@
 the real protocol (``rhlf demo --only D``: six emulated robots, the emulated camera, agents, group server).
 
 Per run: contacts (walls or robots), the team's switches from the robots' room reports, per follower the time
-after the last switch from which ‖e‖ (true poses) stays below 0.05 (goal: <= 20 s), the least gap ahead to a
-wall beyond the stop distance while moving (simulation only; goal: >= 0), the least clearance between bodies
+after the last switch from which ‖e‖ (true poses) stays below 0.05 (goal: <= 20 s), the least gap straight
+ahead to a wall and to a teammate's body beyond the stop distance of the speed sent, at each command from the
+poses it was decided at (goal: >= 0; docs/control.md section 6), the least clearance between bodies
 (simulation), and the wall time. Goals: 0 contacts; every follower within 20 s; never inside the stop distance.
 
 Run: ``python benchmarks/bench_valley.py [--skip-demo]``.
@@ -27,6 +28,7 @@ from rhlf.runtime.demo import VALLEY
 from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
 from rhlf.runtime.runlog import RunLog, read_run_csv
 from rhlf.sim.simulator import simulate
+from rhlf.sim.world import SimWorld
 
 THRESHOLD = 0.05
 
@@ -79,6 +81,27 @@ def true_errors(schedule, tracks, follower: str, bearing: BearingFrame) -> tuple
     return np.asarray(out_t), np.asarray(out_e)
 
 
+def demo_stop_margins(scenario, tracks, settings: dict) -> tuple[float, float]:
+    """Least gaps (m) straight ahead to a wall and to a teammate's body beyond the stop distance of the command
+    sent, over every running cycle of every robot of a run log, from the emulator's true poses at the SIP the
+    command was decided on (the simulator's measure, docs/control.md section 6)."""
+    world = SimWorld(tuple(scenario.walls), scenario_bodies(scenario))
+    at = {r: {round(float(t), 3): k for k, t in enumerate(tr.t)} for r, tr in tracks.items()}
+    walls = mates = np.inf
+    for r, tr in tracks.items():
+        for k, tk in enumerate(tr.t):
+            v = tr["v_cmd"][k]
+            if not np.isfinite(v) or abs(v) <= 0.01 or tr["state"][k] != "running":
+                continue
+            key = round(float(tk), 3)
+            poses = {o: Pose(ot["x_true"][at[o][key]], ot["y_true"][at[o][key]], ot["theta_true"][at[o][key]])
+                     for o, ot in tracks.items() if key in at[o]}
+            stop = settings[r].stop_distance(v)
+            walls = min(walls, world.gap_along(r, poses, v, robots=False) - stop)
+            mates = min(mates, world.gap_along(r, poses, v, walls=False) - stop)
+    return float(walls), float(mates)
+
+
 def demo() -> None:
     scenario = load_scenario("valley")
     with tempfile.TemporaryDirectory() as out:
@@ -90,6 +113,7 @@ def demo() -> None:
             switches = list(team.server.narrow.switches)
             contacts = [(round(c.t, 1), c.robot, c.other) for c in team.emulator.world.contact_log]
             episodes = sum(len(a.guard.layer.episodes) for a in team.agents.values())
+            settings = {r: a.guard.layer.settings for r, a in team.agents.items()}
         wall = time.perf_counter() - wall0
         tracks = read_run_csv(csv_path)
     print(f"demo D ({wall:.0f} s wall): contacts {len(contacts)} {contacts}; switches {switches}")
@@ -99,7 +123,9 @@ def demo() -> None:
         t, e = true_errors(schedule, tracks, f, scenario.bearing)
         settle[f] = settle_after(t, e, t_last)
     print("   settled after the last switch (s): " + ", ".join(f"{f} {v if v is None else round(v, 1)}" for f, v in settle.items()))
-    print(f"   safety-layer episodes: {episodes}")
+    walls, mates = demo_stop_margins(scenario, tracks, settings)
+    print(f"   least gap ahead beyond the stop distance (true poses): to a wall {walls:.3f} m; to a teammate "
+          f"{mates:.3f} m; safety-layer episodes: {episodes}")
 
 
 def main() -> None:
