@@ -85,6 +85,11 @@ def register(subparsers) -> None:
                                    "docs/camera.md for the configuration).")
     r.add_argument("config", help="the workstation configuration (TOML)")
     r.add_argument("--print", action="store_true", help="also print each fix as a JSON line on standard output")
+    r.add_argument("--record", metavar="FILE", help="write the workstation's MCAP recording (its fixes, its log; "
+                                                    "default: station.record, else none)")
+    r.add_argument("--record-frames", type=float, default=None, metavar="HZ",
+                   help="also keep each camera's frames in the recording, HZ per camera (JPEG, "
+                        "foxglove.CompressedImage on /camera/ID/image; default: station.record_frames_hz, else none)")
     r.add_argument("-v", "--verbose", action="store_true", help="log what happens")
     r.set_defaults(func=run)
 
@@ -213,6 +218,31 @@ def record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _recording_options(args: argparse.Namespace, cfg) -> tuple[str | None, float]:
+    """The recording file and the frames per second per camera it keeps (the command line's, else the
+    configuration's); checks them and that the ``record`` extra is there when a recording is asked for."""
+    record = args.record or cfg.record
+    frames_hz = cfg.record_frames_hz if args.record_frames is None else args.record_frames
+    if not frames_hz >= 0:
+        raise UsageError(f"--record-frames {frames_hz:g}: must be a rate >= 0 Hz")
+    if frames_hz and not record:
+        raise UsageError("--record-frames needs a recording to keep the frames in: --record FILE (or station.record)")
+    if record:
+        from .rhlf_recording import require_record_extra
+        require_record_extra()
+    return record, frames_hz
+
+
+def _open_station_recording(path: str, cfg, now):
+    """The workstation's recording, with its ``run`` metadata (code version, configuration file and hash,
+    cameras and their sources)."""
+    from rhlf.recording.meta import run_metadata
+    from rhlf.runtime.recorder import open_recording
+    meta = run_metadata("camera station", "", "", "", 0.0, "camera workstation", cfg.source or None,
+                        extra={"cameras": {n: c.source for n, c in cfg.cameras.items()}, "lab": cfg.lab or ""})
+    return open_recording(path, meta, now, ros2=False)
+
+
 def run(args: argparse.Namespace) -> int:
     """Handler of ``rhlf camera run``."""
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
@@ -222,18 +252,23 @@ def run(args: argparse.Namespace) -> int:
     from rhlf.runtime.config import load_lab_config
     from rhlf.runtime.lab import WallClock, bus_factory
     cfg = load_station_config(args.config)
-    if cfg.lab is None and not cfg.udp and not args.print:
-        raise UsageError(f"{args.config}: nothing to publish to: set station.lab and/or station.udp (or use --print)")
+    if cfg.lab is None and not cfg.udp and not args.print and not (args.record or cfg.record):
+        raise UsageError(f"{args.config}: nothing to publish to: set station.lab and/or station.udp (or use --print "
+                         "or --record)")
+    record, frames_hz = _recording_options(args, cfg)
     factory = bus_factory(load_lab_config(cfg.lab)) if cfg.lab is not None else None
     clock = WallClock()                 # team time as rhlf run keeps it
-    publisher = FixPublisher(factory, cfg.udp, sys.stdout if args.print else None, clock.now)
+    recording = _open_station_recording(record, cfg, clock.now) if record else None
+    publisher = FixPublisher(factory, cfg.udp, sys.stdout if args.print else None, clock.now, recording=recording)
     targets = (["the team bus of " + cfg.lab] if cfg.lab else []) + [f"udp {h}:{p}" for h, p in cfg.udp] \
-        + (["standard output"] if args.print else [])
+        + (["standard output"] if args.print else []) + ([f"the recording {record}"] if record else [])
     print(f"rhlf camera run: cameras {', '.join(f'{n} ({c.source})' for n, c in cfg.cameras.items())}; "
           f"publishing to {', '.join(targets)}", file=sys.stderr)
+    from rhlf.runtime.recorder import closing_recording
     try:
-        with stop_signals() as watch:       # SIGTERM (a service's stop) ends the run like Ctrl-C
-            stats, errors = run_station(cfg, publisher, team_clock=clock.now)
+        with closing_recording(recording), stop_signals() as watch:   # SIGTERM (a service's stop) ends it as Ctrl-C
+            stats, errors = run_station(cfg, publisher, team_clock=clock.now,
+                                        frames=recording.frame_tap(frames_hz) if frames_hz else None)
     finally:
         publisher.close()
     for name, st in stats.items():

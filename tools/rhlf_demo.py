@@ -40,6 +40,9 @@ def register(subparsers) -> None:
                    help="emulated (default): the emulated camera's noisy true poses; vision: synthetic ceiling-camera "
                         "images of the emulated world through the marker detector (needs the vision extra; renders "
                         "in real computing time, so slower)")
+    p.add_argument("--record-frames", type=float, default=0.0, metavar="HZ",
+                   help="with --camera vision: also record the cameras' frames in the recording, HZ per camera "
+                        "(JPEG, foxglove.CompressedImage on /camera/ID/image; default: none)")
     p.add_argument("--scenario", default=None, metavar="FILE",
                    help="run this scenario file (any number of robots, its profiles and walls) with --gains instead "
                         "of the paper's experiments")
@@ -62,6 +65,11 @@ def run(args: argparse.Namespace) -> int:
     keys = "".join(k for k in args.only.upper() if k in "ABCD")
     if not keys:
         raise UsageError(f"--only {args.only!r}: give some of A, B, C, D")
+    if args.record_frames:
+        if not args.record_frames > 0 or args.camera != "vision":
+            raise UsageError(f"--record-frames {args.record_frames:g}: needs a rate > 0 Hz and --camera vision "
+                             "(the emulated camera makes no images)")
+        require_record_extra()
     if args.camera == "vision":
         try:
             import cv2  # noqa: F401
@@ -82,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     with stop_signals() as watch:
         try:
             results = run_demo(out, args.gains, args.duration, keys, plots=not args.no_plots,
-                               stream=None if args.quiet else sys.stderr, camera=args.camera, experiments=experiments)
+                               stream=None if args.quiet else sys.stderr, camera=args.camera, experiments=experiments,
+                               record_frames_hz=args.record_frames)
         except KeyboardInterrupt as exc:    # SIGINT, SIGTERM, SIGHUP, SIGQUIT: the robots are stopped by now
             signum = watch.signum or signal_of(exc)
             print(f"\nrhlf demo: stopped by {Signals(signum).name}; every robot stopped; logs so far are in {out}",

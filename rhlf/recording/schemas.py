@@ -1,8 +1,8 @@
 """The channels of a recording: their JSON schemas and the builders of their messages (SI units, team time).
 
 Foxglove's well-known schemas (``foxglove.PoseInFrame``, ``foxglove.FrameTransform``, ``foxglove.SceneUpdate``,
-``foxglove.Log``), JSON-encoded, where one fits, so that Foxglove and Lichtblick draw the floor without setup;
-the project's own ``rhlf.*`` schemas for the rest. Every message is a JSON object; times in messages are team
+``foxglove.Log``, ``foxglove.CompressedImage``), JSON-encoded, where one fits, so that Foxglove and Lichtblick draw
+the floor without setup; the project's own ``rhlf.*`` schemas for the rest. Every message is a JSON object; times in messages are team
 time as ``{"sec", "nsec"}`` (the well-known schemas) or seconds (``t``, the project's own, as the run log's).
 Frames: ``floor`` (the world, the camera's), ``NAME`` (a robot's body, from its estimate).
 """
@@ -51,6 +51,9 @@ SCHEMAS: dict[str, dict] = {
         "rotation": _QUAT}),
     "foxglove.SceneUpdate": _obj("foxglove.SceneUpdate", {"deletions": {"type": "array"},
                                                           "entities": {"type": "array", "items": _ENTITY}}),
+    "foxglove.CompressedImage": _obj("foxglove.CompressedImage", {
+        "timestamp": _TIME, "frame_id": _STR, "data": {"type": "string", "contentEncoding": "base64"},
+        "format": _STR}),
     "foxglove.Log": _obj("foxglove.Log", {"timestamp": _TIME, "level": {"type": "integer", "minimum": 0,
                                                                            "maximum": 5},
                                           "message": _STR, "name": _STR, "file": _STR,

@@ -9,25 +9,27 @@ control cycle only hands its values (immutable snapshots) to the writer thread, 
 
 Channels (``NAME`` a robot; JSON unless said; one message per control cycle per robot where marked *):
 
-==========================  ======================  ==================================================
-``/NAME/sip`` *             rhlf.Sip                the decoded SIP: odometry, velocities, battery, sonar
-``/NAME/control`` *         rhlf.Control            the run log's row: command sent, state, tracking
-                                                    errors, gains, desired posture and motion, timings
-``/NAME/estimate`` *        rhlf.Estimate           the estimate with its 3 x 3 covariance
-``/NAME/pose`` *            foxglove.PoseInFrame    the estimate, for the floor view
-``/NAME/desired``           foxglove.PoseInFrame    a follower's desired posture (while it tracks)
-``/tf`` *                   foxglove.FrameTransform frame ``NAME`` in ``floor``
-``/scene`` *                foxglove.SceneUpdate    the robots' bodies and desired postures
-``/NAME/fix``               rhlf.Fix                every camera fix and the estimator's verdict
-``/NAME/state``             rhlf.State              the agent's events: state changes, start, stop...
-``/NAME/link``              rhlf.LinkBytes          raw link bytes (rx, tx) and link events
-``/NAME/clock``             rhlf.ClockOffset        the measured clock offset to the group server
-``/bus/KIND/SENDER``        rhlf.BusMessage         every team-bus message this process receives
-``/log``                    foxglove.Log            the process's diagnostic log
-``/ros/NAME/odom`` *        nav_msgs/Odometry       (``ros2=True``) CDR
-``/ros/NAME/cmd_vel`` *     geometry_msgs/Twist     (``ros2=True``) CDR
-``/ros/NAME/sonar``         sensor_msgs/Range       (``ros2=True``) CDR, each sonar reading
-==========================  ======================  ==================================================
+==========================  =========================  ==================================================
+``/NAME/sip`` *             rhlf.Sip                   the decoded SIP: odometry, velocities, battery, sonar
+``/NAME/control`` *         rhlf.Control               the run log's row: command sent, state, tracking
+                                                       errors, gains, desired posture and motion, timings
+``/NAME/estimate`` *        rhlf.Estimate              the estimate with its 3 x 3 covariance
+``/NAME/pose`` *            foxglove.PoseInFrame       the estimate, for the floor view
+``/NAME/desired``           foxglove.PoseInFrame       a follower's desired posture (while it tracks)
+``/tf`` *                   foxglove.FrameTransform    frame ``NAME`` in ``floor``
+``/scene`` *                foxglove.SceneUpdate       the robots' bodies and desired postures
+``/NAME/fix``               rhlf.Fix                   every camera fix and the estimator's verdict
+``/NAME/state``             rhlf.State                 the agent's events: state changes, start, stop...
+``/NAME/link``              rhlf.LinkBytes             raw link bytes (rx, tx) and link events
+``/NAME/clock``             rhlf.ClockOffset           the measured clock offset to the group server
+``/bus/KIND/SENDER``        rhlf.BusMessage            every team-bus message this process receives
+``/log``                    foxglove.Log               the process's diagnostic log
+``/camera/ID/image``        foxglove.CompressedImage   camera ID's frames, JPEG, at a low rate (only when
+                                                       asked: :meth:`RunRecording.frame_tap`)
+``/ros/NAME/odom`` *        nav_msgs/Odometry          (``ros2=True``) CDR
+``/ros/NAME/cmd_vel`` *     geometry_msgs/Twist        (``ros2=True``) CDR
+``/ros/NAME/sonar``         sensor_msgs/Range          (``ros2=True``) CDR, each sonar reading
+==========================  =========================  ==================================================
 """
 from __future__ import annotations
 
@@ -40,6 +42,7 @@ from rhlf.runtime.messages import control_fields, sip_fields
 from rhlf.runtime.observer import RunObserver
 
 from . import ros2
+from .frames import FrameTap
 from .schemas import desired_pose, frame_transform, log_message, pose_in_frame, robot_entity, scene_update
 from .writer import McapRecorder
 
@@ -127,6 +130,10 @@ class RunRecording(RunObserver):
         if tap is None:
             tap = self.links[robot] = LinkTap(self.recorder, robot)
         return tap
+
+    def frame_tap(self, rate_hz: float) -> FrameTap:
+        """Camera frames into this recording at most ``rate_hz`` per camera (:mod:`rhlf.recording.frames`)."""
+        return FrameTap(self.recorder, rate_hz)
 
     def log_handler(self, level: int = logging.INFO) -> logging.Handler:
         """A logging handler writing ``/log`` (attach it to the root logger for the run)."""

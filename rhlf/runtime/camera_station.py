@@ -6,6 +6,8 @@ Configuration (paths relative to the file; units s, m, rad, Hz)::
     lab = "lab.toml"                 # optional: publish on this lab's team bus (its [bus] and team name); each
                                      # camera's id must be in the lab's camera.ids
     udp = ["192.168.1.10:47810"]     # optional: also send rhlf.camera_fix datagrams to these host:port
+    record = "camera.mcap"           # optional: the workstation's recording (its fixes, its log)
+    record_frames_hz = 1.0           # optional: also each camera's frames in it, this many per second (JPEG)
 
     [cameras.ceiling-1]              # one table per camera; the name is its id (sender id, fixes' source)
     calibration = "ceiling-1.toml"   # the calibration TOML (docs/camera.md)
@@ -30,7 +32,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, TextIO
+from typing import TYPE_CHECKING, Callable, Mapping, TextIO
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -48,6 +50,10 @@ from .camera_udp import CameraUdpSender
 from .config import ConfigError, _file, _num, _str, _table, _unknown, config_errors, load_lab_config
 from .messages import Message, MessageError, fix_body
 
+if TYPE_CHECKING:       # the recording is optional (the record extra)
+    from rhlf.recording.frames import FrameTap
+    from rhlf.recording.tap import RunRecording
+
 __all__ = ["FixPublisher", "StationConfig", "load_station_config", "run_station"]
 
 log = logging.getLogger(__name__)
@@ -61,6 +67,10 @@ class StationConfig:
     lab: str | None = None
     udp: tuple[tuple[str, int], ...] = ()
     source: str = ""
+    record: str | None = None
+    """The workstation's MCAP recording (a path), None: none."""
+    record_frames_hz: float = 0.0
+    """Frames per second of each camera the recording keeps (JPEG); 0: none."""
 
 
 def _udp_target(v: object, where: str) -> tuple[str, int]:
@@ -102,8 +112,15 @@ def station_config_from_dict(d: Mapping, base: Path, source: str = "") -> Statio
     """Validate a parsed workstation configuration; raises ConfigError naming the field."""
     _unknown(d, {"station", "cameras"}, "")
     st = _table(d, "station", "")
-    _unknown(st, {"lab", "udp"}, "station.")
+    _unknown(st, {"lab", "udp", "record", "record_frames_hz"}, "station.")
     lab = _file(st, "lab", "station.", base)
+    record = None
+    if "record" in st:
+        record = Path(_str(st, "record", "station.")).expanduser()
+        record = str(record if record.is_absolute() else base / record)
+    frames_hz = _num(st, "record_frames_hz", "station.", 0.0, lo=0.0)
+    if frames_hz and record is None:
+        raise ConfigError("station.record_frames_hz", "needs station.record, the recording to keep the frames in")
     udp = st.get("udp", [])
     if not isinstance(udp, list):
         raise ConfigError("station.udp", "must be a list of \"IP:port\"")
@@ -125,7 +142,7 @@ def station_config_from_dict(d: Mapping, base: Path, source: str = "") -> Statio
             if name not in lab_cfg.camera.ids:
                 raise ConfigError(f"cameras.{name}", f"{name!r} is not in {lab}'s camera.ids "
                                                      f"{list(lab_cfg.camera.ids)}: the agents would refuse its fixes")
-    return StationConfig(cameras, lab, targets, source)
+    return StationConfig(cameras, lab, targets, source, record, frames_hz)
 
 
 def load_station_config(path: str | Path) -> StationConfig:
@@ -143,12 +160,14 @@ def load_station_config(path: str | Path) -> StationConfig:
 @dataclass
 class FixPublisher:
     """Sends each camera's fixes: on the team bus (one endpoint per camera, its id the sender), as UDP datagrams,
-    and/or as JSON lines on ``out``. ``team_clock`` stamps the bus messages (s)."""
+    and/or as JSON lines on ``out``; and keeps them in ``recording`` (``/bus/fix/CAMERA``, as a team member's
+    recording has them). ``team_clock`` stamps the bus messages (s)."""
 
     bus_factory: Callable[[str], TeamBus] | None = None
     udp: tuple[tuple[str, int], ...] = ()
     out: TextIO | None = None
     team_clock: Callable[[], float] = time.time
+    recording: RunRecording | None = None
     published: int = 0
     _buses: dict[str, TeamBus] = field(default_factory=dict)
     _seq: dict[str, int] = field(default_factory=dict)
@@ -171,15 +190,19 @@ class FixPublisher:
         """Send the fixes of one frame of ``camera``."""
         bus = self.bus(camera)
         for f in fixes:
-            if bus is not None:
+            if bus is not None or self.recording is not None:
                 std_m = max(f.cov[0][0], f.cov[1][1]) ** 0.5
                 body = fix_body(f.robot, f.t_image_s, f.x_m, f.y_m, f.theta_rad, std_m, f.cov[2][2] ** 0.5, f.cov)
                 seq = self._seq[camera] = self._seq.get(camera, 0) + 1
                 try:
-                    bus.publish(Message("fix", camera, seq, self.team_clock(), body))
+                    msg = Message("fix", camera, seq, self.team_clock(), body)
+                    if bus is not None:
+                        bus.publish(msg)
                 except MessageError as exc:
                     log.warning("camera %s: fix for %s not sent: %s", camera, f.robot, exc)
                     continue
+                if self.recording is not None:
+                    self.recording.on_bus(msg)
             for sender in self._senders:
                 sender.send(f)
             if self.out is not None:
@@ -197,7 +220,7 @@ class FixPublisher:
 
 
 def _camera_main(setup: CameraSetup, publisher: FixPublisher, stop: threading.Event, stats: PipelineStats,
-                 errors: dict[str, str], team_clock: Callable[[], float]) -> None:
+                 errors: dict[str, str], team_clock: Callable[[], float], frames: FrameTap | None) -> None:
     try:
         pipe = CameraPipeline(setup, team_clock=team_clock)
         pipe.stats = stats
@@ -206,20 +229,24 @@ def _camera_main(setup: CameraSetup, publisher: FixPublisher, stop: threading.Ev
                 if stop.is_set():
                     break
                 publisher.publish(setup.id, pipe.process(frame, src.clock))
+                if frames is not None:          # after the fixes went out: a due frame is only copied here
+                    frames.offer(setup.id, pipe.image_time(frame, src.clock), frame.image)
     except (SourceError, ValueError, OSError) as exc:
         errors[setup.id] = str(exc)
         log.error("camera %s: %s", setup.id, exc)
 
 
 def run_station(cfg: StationConfig, publisher: FixPublisher, stop: threading.Event | None = None,
-                team_clock: Callable[[], float] = time.time) -> tuple[dict[str, PipelineStats], dict[str, str]]:
+                team_clock: Callable[[], float] = time.time,
+                frames: FrameTap | None = None) -> tuple[dict[str, PipelineStats], dict[str, str]]:
     """Run every camera until its source ends or ``stop`` is set; returns each camera's statistics and the
-    error that ended a camera, if any."""
+    error that ended a camera, if any. ``frames``: where each camera's frames are offered for the recording
+    (:class:`rhlf.recording.frames.FrameTap`, which keeps the few it is asked to)."""
     stop = stop or threading.Event()
     stats = {name: PipelineStats() for name in cfg.cameras}
     errors: dict[str, str] = {}
     threads = [threading.Thread(target=_camera_main, name=f"camera-{name}", daemon=True,
-                                args=(setup, publisher, stop, stats[name], errors, team_clock))
+                                args=(setup, publisher, stop, stats[name], errors, team_clock, frames))
                for name, setup in cfg.cameras.items()]
     for t in threads:
         t.start()

@@ -179,14 +179,18 @@ def world_document(team: EmulatedTeam) -> dict:
 def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | None = None,
              keys: str = "ABC", plots: bool = True, stream: TextIO | None = None,
              settings_for: Callable[[Experiment], TeamSettings] | None = None,
-             camera: str = "emulated", experiments: list[Experiment] | None = None) -> list[ExperimentResult]:
+             camera: str = "emulated", experiments: list[Experiment] | None = None,
+             record_frames_hz: float = 0.0) -> list[ExperimentResult]:
     """Run the experiments named in ``keys`` in order, write ``summary.json`` after each, return the results.
 
     ``camera``: ``emulated`` (default) or ``vision`` (fixes from synthetic images through the detector,
-    :mod:`rhlf.runtime.vision_camera`); ignored when ``settings_for`` gives the settings. ``experiments``:
-    run these (all of them) instead of the paper's."""
+    :mod:`rhlf.runtime.vision_camera`; ``record_frames_hz`` > 0 also records its frames, that many per second
+    per camera); ignored when ``settings_for`` gives the settings. ``experiments``: run these (all of them)
+    instead of the paper's."""
     if camera not in ("emulated", "vision"):
         raise ValueError(f"camera must be 'emulated' or 'vision', got {camera!r}")
+    if record_frames_hz and camera != "vision":
+        raise ValueError("recorded camera frames need the vision camera (the emulated camera makes no images)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(stream)
@@ -194,7 +198,8 @@ def run_demo(out_dir: str | Path, rh_mode: str = "paper", duration_s: float | No
     chosen = experiments if experiments is not None else [e for e in paper_experiments(rh_mode) + [VALLEY]
                                                           if e.key in keys]
     for exp in chosen:
-        settings = settings_for(exp) if settings_for is not None else TeamSettings(camera=CameraSettings(kind=camera))
+        settings = settings_for(exp) if settings_for is not None else TeamSettings(camera=CameraSettings(
+            kind=camera, record_frames_hz=record_frames_hz))
         results.append(run_experiment(exp, out, duration_s, settings, progress, plots))
         write_summary(out, [r.document for r in results])
         if results[-1].document["interrupted"]:

@@ -71,6 +71,9 @@ class CameraSettings:
     noise_std_rad: float = math.radians(0.5)
     outlier_fraction: float = 0.0
     seed: int = 1
+    record_frames_hz: float = 0.0
+    """``vision`` only: also record the cameras' frames, this many per second per camera (JPEG, in the team's
+    recording: :mod:`rhlf.recording.frames`); 0: none."""
 
 
 @dataclass
@@ -172,6 +175,8 @@ class EmulatedTeam:
                                         self.emulator.true_poses, self.emulator.true_velocities,
                                         s.camera.frame_rate_hz, s.camera.latency_s, s.camera.seed,
                                         s.camera.image_size)
+            if recording is not None and s.camera.record_frames_hz > 0:
+                self.vision.on_image = recording.frame_tap(s.camera.record_frames_hz).offer
         self.server_id = server_id
         self.server_alive = True
         self.server = self._new_server()

@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
+import numpy as np
+
 from rhlf.estimation.camera_msg import CameraFixMessage
 from rhlf.formation.scenario import Scenario
 from rhlf.vision.calibration import Calibration, MarkerSet, RobotMarker
@@ -103,6 +105,9 @@ class VisionCameras:
         self._pending: list[tuple[float, int, str, list[CameraFixMessage]]] = []
         self._order = 0
         self.images = 0
+        self.on_image: Callable[[str, float, np.ndarray], object] | None = None
+        """Called with (camera id, capture time in team time (s), image) for every frame rendered (a recording's
+        :meth:`~rhlf.recording.frames.FrameTap.offer`), after its detection."""
 
     @property
     def ids(self) -> tuple[str, ...]:
@@ -140,7 +145,10 @@ class VisionCameras:
         for cam_id in self._seeing(poses):
             cam = self._camera(cam_id)
             image = cam.render.render(bodies, frame=cam.frames)
-            fixes = cam.pipeline.process(Frame(image, now, cam.frames), "file")
+            frame = Frame(image, now, cam.frames)
+            fixes = cam.pipeline.process(frame, "file")
+            if self.on_image is not None:
+                self.on_image(cam_id, cam.pipeline.image_time(frame, "file"), image)
             cam.frames += 1
             self.images += 1
             if fixes:
