@@ -5,6 +5,7 @@ import math
 
 import pytest
 
+from rhlf.formation.graph import Formation, Schedule, ScheduleEntry
 from rhlf.formation.narrow import NarrowSwitch, NarrowWatch, RoomReport, lateral_span
 from rhlf.formation.scenario import load_scenario
 
@@ -68,6 +69,27 @@ def test_the_team_goes_back_only_once_every_robot_has_room_for_leave_s():
     assert sched.entries[-1].formation.name == "triangle" and sched.entries[-1].transition_s == 10.0
     assert [e.formation.name for e in sched.entries] == ["triangle", "column", "triangle"]
     assert w.switches == [(pytest.approx(0.5), "column"), (pytest.approx(29.5), "triangle")]
+
+
+def test_a_new_watch_continues_from_the_schedule_the_team_runs():
+    first = watch()
+    feed(first, 0.0, 1.0, {"R1": NARROW})                                    # the column at 0.5 s
+    later = watch()                                                          # a restarted server's
+    assert later.explains(first.schedule) and not later.in_column
+    later.adopt(first.schedule)
+    assert later.in_column and later.switches == [(pytest.approx(0.5), "column")]
+    assert feed(later, 1.0, 10.0, {"R1": NARROW}) == []                      # no second switch to the column
+    [(t, sched)] = feed(later, 10.0, 16.0, {"R1": WIDE})                     # back after leave_s of room
+    assert t == pytest.approx(15.0) and not later.in_column
+    assert [e.formation.name for e in sched.entries] == ["triangle", "column", "triangle"]
+    again = watch()
+    again.adopt(sched)                                                       # out of the column again
+    assert not again.in_column and [n for _, n in again.switches] == ["column", "triangle"]
+    wedge = Formation("wedge", VALLEY.schedule.robots, "R1", dict(VALLEY.formations["column"].relations))
+    foreign = Schedule((VALLEY.schedule.entries[0], ScheduleEntry(3.0, wedge, 5.0)))
+    assert not again.explains(foreign)                                       # not this watch's switch
+    with pytest.raises(ValueError, match="not the base schedule with switches"):
+        again.adopt(foreign)
 
 
 def test_a_narrow_table_naming_no_formation_is_refused():

@@ -7,7 +7,8 @@ needs (its nominal lateral span plus ``clearance_m``), or being blocked, for ``e
 switches back to the scheduled formation once every robot has reported room enough (the need plus
 ``hysteresis_m``) and none blocked for ``leave_s``. Each switch is a smooth transition (``transition_s`` into
 the column, ``back_transition_s`` out of it).
-The group server runs it on the agents' reports; the simulator runs the same on its robots'.
+The group server runs it on the agents' reports; the simulator runs the same on its robots'. A restarted
+server continues from the schedule the agents report they run (:meth:`NarrowWatch.adopt`).
 """
 from __future__ import annotations
 
@@ -99,6 +100,26 @@ class NarrowWatch:
             return None
         self._since = None
         return self._switch(t)
+
+    def explains(self, schedule: Schedule) -> bool:
+        """True when ``schedule`` is the base one with switches to and from the column as this watch makes them
+        (every entry is the base's, a column entry, or a return to the base's formation of its time)."""
+        if schedule.robots != self.base.robots or schedule.group_leader != self.base.group_leader:
+            return False
+        return all(e in self.base.entries or e.formation == self.column
+                   or e.formation == self.base.formation_at(e.t) for e in schedule.entries)
+
+    def adopt(self, schedule: Schedule) -> None:
+        """Continue from ``schedule`` (the one the team runs, after a restart of the group server; it must be one
+        :meth:`explains`): the switches it holds are this watch's, and it is in the column when its last
+        switch went there."""
+        if not self.explains(schedule):
+            raise ValueError("the schedule is not the base schedule with switches to and from the column")
+        made = [e for e in schedule.entries if e not in self.base.entries]
+        self.schedule = schedule
+        self.switches = [(e.t, e.formation.name) for e in made]
+        self.in_column = bool(made) and made[-1].formation == self.column
+        self._since = None
 
     def _switch(self, t: float) -> Schedule:
         kept = tuple(e for e in self.schedule.entries if e.t <= t)
