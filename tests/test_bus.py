@@ -18,7 +18,8 @@ def test_roundtrip_every_kind():
     c = Codec()
     msgs = [
         _posture(std=(0.01, 0.01, 0.02)),
-        Message("status", "R2", 3, 2.0, {"robot": "R2", "state": "holding", "reason": "leader R1 stale"}),
+        Message("status", "R2", 3, 2.0, {"robot": "R2", "state": "holding", "reason": "leader R1 stale",
+                                         "schedule": [[0.0, "triangle", 0.0], [30.7, "column", 20.0]]}),
         Message("fix", "server", 4, 2.0, fix_body("R3", 1.5, 0.3, 0.2, None, 0.01)),
         Message("formation", "server", 5, 0.0, {"t0": 0.0, "schedule": {"robots": ["R1", "R2"], "group_leader": "R1",
                                                                        "formations": {}, "schedule": []}}),
@@ -193,3 +194,16 @@ def test_hub_decodes_once_per_team_key(monkeypatch):
     assert len(got["same1"]) == len(got["same2"]) == 1 and got["other"] == []
     assert other.stats.rejected == 1 and "bad signature" in next(iter(other.stats.reasons))
     assert sender.stats.received == same1.stats.received == 1
+
+
+@pytest.mark.parametrize("schedule, reason", [
+    ([[0.0, "triangle"]], "status message: body.schedule[0]: must be [t s, formation name, transition s]"),
+    ([[0.0, "tri angle", 0.0]], "status message: body.schedule[0][1]: must be an id"),
+    ([[0.0, "column", -1.0]], "status message: body.schedule[0][2]: must be >= 0"),
+    ("column", "status message: body.schedule: must be a list"),
+])
+def test_a_status_with_a_malformed_schedule_is_refused(schedule, reason):
+    msg = Message("status", "R2", 3, 2.0, {"robot": "R2", "state": "running", "reason": "", "schedule": schedule})
+    with pytest.raises(MessageError) as err:
+        Codec().decode(Codec().encode(msg))
+    assert reason in str(err.value)

@@ -135,3 +135,33 @@ class _Done:
     def __init__(self, exp):
         self.experiment = exp
         self.document = {"interrupted": False}
+
+
+def _run_until(team: EmulatedTeam, cond, max_s: float) -> None:
+    """Step the lock-step until cond() (virtual time)."""
+    t_end = team.clock.now() + max_s
+    while not cond():
+        assert team.clock.now() <= t_end, f"condition not met within {max_s} s"
+        team.step()
+
+
+def test_a_server_restarted_mid_valley_continues_the_teams_column():
+    with EmulatedTeam(load_scenario("valley"), TeamSettings(gains="fast")) as team:
+        _run_until(team, lambda: team.server.narrow.in_column, 60.0)
+        t_column = team.server.narrow.switches[-1][0]
+        team.run(12.0)      # in the valley's funnel, in the column
+        team.kill_server()
+        _run_until(team, lambda: all(a.state == "holding" for a in team.agents.values()), 3.0)
+        new = team.restart_server(epoch="d" * 16)
+        assert new.schedule != team.agents["R2"].core.schedule      # it starts from the scenario's schedule
+        _run_until(team, lambda: not new.preflight_problems() and new.paused_at() is not None, 5.0)
+        assert new.narrow.in_column and new.narrow.switches == [(t_column, "column")]
+        assert any("formation column continued from the agents' reports" in x for _, _, x in new.lost_events)
+        assert new.resume() == []
+        _run_until(team, lambda: all(a.state == "running" for a in team.agents.values()), 2.0)
+        for _ in range(50):
+            team.step()
+        t = new.schedule_time()
+        assert all(a.core.schedule == new.schedule for n, a in team.agents.items() if n != "R1")
+        assert new.schedule.formation_at(t).name == "column" and new.narrow.switches == [(t_column, "column")]
+        assert team.emulator.world.contacts == 0, team.emulator.world.contact_log

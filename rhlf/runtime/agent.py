@@ -79,7 +79,7 @@ from .messages import (Message, MessageError, authorised, fix_args, plan_body, p
 from .observer import RunObserver
 from .outbox import OUTBOX_SIZE, QueuedPublisher
 from .runlog import RunLog
-from .schedule_msg import schedule_from_dict
+from .schedule_msg import schedule_entries, schedule_from_dict
 from .team_state import TeamView
 
 log = logging.getLogger(__name__)
@@ -305,6 +305,7 @@ class RobotAgent:
                 self.core.set_schedule(schedule)
             self._listen_to_leaders()
             self._event(f"new formation schedule from {msg.sender}")
+            self._last_status = -math.inf       # the status says so in the next cycle
 
     def _listen_to_leaders(self) -> None:
         """Receive from the bus what is addressed to this robot, the server's team-wide messages and the
@@ -642,6 +643,8 @@ class RobotAgent:
                 "team_stop": self._team_stop}
         if self.paused_at is not None:
             body["paused_at"] = self.paused_at
+        if isinstance(self.core, FollowerCore):     # a restarted server continues the team's switches from it
+            body["schedule"] = schedule_entries(self.core.schedule)
         self._seq += 1
         try:
             self.bus.publish(Message("status", self.name, self._seq, self.team_now(), body))

@@ -25,7 +25,9 @@ Kinds and their bodies:
 ``status`` (an agent; on every change and again every second, so a restarted server learns the team's state)
     ``robot``, ``state``, ``reason`` (text), optional ``link`` (the client's link state as text), ``paused_at``
     (s of schedule time at which the robot's hold or stop paused the schedule), ``team_stop`` (true: the
-    robot asks the server to stop the whole team, e.g. for a low battery).
+    robot asks the server to stop the whole team, e.g. for a low battery), and from a follower ``schedule``:
+    the entries of the schedule it runs, [[t s, formation name, transition s]] (a restarted server continues
+    the team's switches to and from its column from them).
 ``clock`` (an agent, on every heartbeat it accepts: the first half of the clock exchange)
     ``robot``; the message's ``t`` is the agent's send time on its own clock.
 ``preflight`` (an agent, every second until the run starts and whenever its result changes)
@@ -193,6 +195,13 @@ def _check_status(b: Mapping, where: str) -> None:
     _text(b, "link", where, 64)
     _num(b, "paused_at", where, required=False)
     _flag(b, "team_stop", where)
+    for i, e in enumerate(_list(b, "schedule", where, 256)):
+        path = join(join(where, "schedule"), i)
+        if not isinstance(e, list) or len(e) != 3:
+            raise FieldError(path, "must be [t s, formation name, transition s]")
+        fields.number(e[0], join(path, 0))
+        fields.ident(e[1], join(path, 1))
+        fields.number(e[2], join(path, 2), lo=0.0)
 
 
 def _check_heartbeat(b: Mapping, where: str) -> None:

@@ -46,3 +46,19 @@ def schedule_from_dict(d: Mapping[str, Any]) -> Schedule:
         return Schedule(tuple(entries))
     except (KeyError, TypeError, AttributeError) as exc:
         raise FormationError(f"schedule tables malformed: {exc!r}") from None
+
+
+def schedule_entries(schedule: Schedule) -> list[list]:
+    """The schedule's entries as an agent reports them in its ``status``: [[t s, formation name, transition s]]."""
+    return [[e.t, e.formation.name, e.transition_s] for e in schedule.entries]
+
+
+def schedule_from_entries(entries: list, formations: Mapping[str, Formation]) -> Schedule:
+    """A schedule of reported entries (:func:`schedule_entries`) over known ``formations`` (name -> formation);
+    raises FormationError naming an unknown formation or entries out of order."""
+    out = []
+    for t, name, transition_s in entries:
+        if name not in formations:
+            raise FormationError(f"schedule names unknown formation {name!r}")
+        out.append(ScheduleEntry(float(t), formations[name], float(transition_s)))
+    return Schedule(tuple(out))

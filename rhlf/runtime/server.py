@@ -23,7 +23,10 @@ id chosen when the server starts, addressed to each robot with the echo of its a
 their clock offset from it). Every command carries the epoch. The start waits until every agent's ``preflight`` report passes and
 agrees with the server's configuration hash and code version (:meth:`preflight_problems`); a server that
 finds the team already started and holding (a restart) never starts it again: only :meth:`resume` moves it,
-with the schedule's origin shifted so that the schedule continues where the team paused.
+with the schedule's origin shifted so that the schedule continues where the team paused. With a
+narrow-passage switch the server publishes its schedule (and starts) only once every follower's ``status``
+has said which schedule it runs, and continues the newest that its switch explains: restarted mid-valley,
+the team stays in its column and goes back to its formation when the robots report room, as before.
 """
 from __future__ import annotations
 
@@ -34,13 +37,13 @@ import threading
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-from rhlf.formation.graph import Schedule
+from rhlf.formation.graph import FormationError, Schedule
 from rhlf.formation.narrow import NarrowWatch, room_reports
 
 from .bus import TeamBus
 from .bus_keys import server_interest
 from .messages import Message, MessageError, authorised, fix_body
-from .schedule_msg import schedule_to_dict
+from .schedule_msg import schedule_from_entries, schedule_to_dict
 from .team_state import DOWN_STATES
 
 log = logging.getLogger(__name__)
@@ -120,6 +123,11 @@ class GroupServer:
         self.marker_window_s = marker_window_s
         self.marker_seen: dict[str, float] = {}
         """Robot -> when (s, ``mono``) the latest camera fix of it arrived."""
+        self._reported_schedules: dict[str, list] = {}
+        """Every follower's latest reported schedule entries (its ``status``)."""
+        self._schedule_known = narrow is None
+        """With a narrow-passage switch the schedule in force may differ from the configured one: it is
+        published, and the team started, only once the followers' reports said which one the team runs."""
         self._echo: dict[str, list[float]] = {}
         self._paused_at: float | None = None
         self._hold_announced = False
@@ -163,6 +171,8 @@ class GroupServer:
         with self._lock:
             self.states[msg.sender] = (msg.body["state"], msg.body.get("reason", ""))
             self.status_bodies[msg.sender] = dict(msg.body)
+            if "schedule" in msg.body and msg.sender in self.schedule.followers:
+                self._reported_schedules[msg.sender] = list(msg.body["schedule"])
 
     def _on_clock(self, msg: Message) -> None:
         if self._from_robot(msg):
@@ -315,6 +325,10 @@ class GroupServer:
                            f"{self.code_version!r}: install the same version on both machines")
         if self.camera_check is not None and before_start:
             out.extend(self.camera_check())
+        if not self._schedule_known:
+            with self._lock:
+                silent = [r for r in self.schedule.followers if r not in self._reported_schedules]
+            out.append(f"the schedule the team runs is not known yet: no status from {', '.join(silent)}")
         return out
 
     def _marker_problem(self, robot: str, seen_at: float | None, now: float) -> list[str]:
@@ -361,8 +375,11 @@ class GroupServer:
                 self.fixes_sent += 1
                 with self._lock:
                     self.marker_seen[f.robot] = mono
+        if not self._schedule_known:
+            self._learn_schedule(now)
         in_force = (self.schedule, self.t0)
-        if self._formation_sent != in_force or now - self._last_formation >= self.formation_period_s - 1e-9:
+        if self._schedule_known and (self._formation_sent != in_force
+                                     or now - self._last_formation >= self.formation_period_s - 1e-9):
             self._formation_sent = in_force
             self._send("formation", {"t0": self.t0 if self.t0 is not None else 0.0,
                                      "schedule": schedule_to_dict(self.schedule)})
@@ -372,7 +389,7 @@ class GroupServer:
             postures = dict(self.postures)
             states = dict(self.states)
         if self.t0 is None and self.auto_start and all(r in seen for r in self.schedule.robots) \
-                and self.paused_at() is None and not self.preflight_problems():
+                and self._schedule_known and self.paused_at() is None and not self.preflight_problems():
             self.start(now + self.start_delay_s)
         elif self.t0 is not None and now >= self.t0:
             # repeated, also while the group is stopped: a late or restarted agent learns the origin and holds,
@@ -401,10 +418,41 @@ class GroupServer:
         self._send("team", {"postures": postures, "lost": sorted(self.lost),
                             "formation": self.schedule.formation_at(max(ts, 0.0)).name if ts is not None else None})
 
+    def _learn_schedule(self, now: float) -> None:
+        """Once every follower has reported the schedule it runs: continue the newest one the narrow-passage
+        switch explains (a restarted server mid-valley keeps the team's column; a new team reports the
+        configured schedule, which changes nothing)."""
+        with self._lock:
+            reported = dict(self._reported_schedules)
+        if any(r not in reported for r in self.schedule.followers):
+            return
+        self._schedule_known = True
+        forms = {e.formation.name: e.formation for e in self.narrow.base.entries}
+        forms[self.narrow.column.name] = self.narrow.column
+        runs = []
+        for entries in reported.values():
+            try:
+                sched = schedule_from_entries(entries, forms)
+            except FormationError:
+                continue
+            if self.narrow.explains(sched):
+                runs.append(sched)
+        if not runs:
+            log.warning("server: no follower reports a schedule of this server's configuration; the configured one")
+            return
+        newest = max(runs, key=lambda sc: (sc.entries[-1].t, len(sc.entries)))
+        if newest != self.schedule:
+            self.narrow.adopt(newest)
+            self.schedule = newest
+            name = newest.entries[-1].formation.name
+            log.warning("server: the team runs formation %s since schedule time %.1f s (the agents' reports): "
+                        "continuing from it", name, newest.entries[-1].t)
+            self.lost_events.append((now, "*", f"formation {name} continued from the agents' reports"))
+
     def _narrow_step(self, now: float) -> None:
         """Feed the robots' room reports to the narrow-passage switch (a new schedule goes out in this step)."""
         ts = self.schedule_time()
-        if ts is None or ts < 0.0 or self.group_stopped is not None:
+        if ts is None or ts < 0.0 or self.group_stopped is not None or not self._schedule_known:
             return
         with self._lock:
             reports = room_reports(self.postures)
