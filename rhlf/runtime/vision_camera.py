@@ -8,6 +8,8 @@ their true velocities during the exposure, sensor noise σ = 3 grey levels), the
 markers and computes the poses, and ``latency_s`` later the fixes go out on the team bus under the camera's
 id, as ``rhlf camera run`` sends them. Nothing passes the emulator's exact poses on: a fix is what the
 detector made of an image.
+Each camera's calibration is exactly the camera that rendered the images, so a fix's covariance is the
+corner noise propagated to the pose, without the model uncertainty a lab's calibration adds.
 
 Marker heights by robot type: an AmigoBot's top (profile ``amigo*``) at 0.16 m, a P3-DX's at 0.25 m, marker
 centres on the axle (AmigoBot) and 0.05 m behind it (P3-DX).
@@ -121,7 +123,10 @@ class VisionCameras:
             model = CameraModel.looking_down(self.image_size, HFOV_RAD, (x, y, HEIGHT_M), dist=(-0.05, 0.01, 0.0, 0.0, 0.0))
             cal = Calibration(model.image_size, model.K, model.dist, model.R, model.t, self.markers)
             settings = RenderSettings(noise_std=3.0, exposure_s=0.01, noise_seed=self.seed * 1000 + len(self._cameras))
-            cam = self._cameras[cam_id] = _Camera(CameraPipeline(CameraSetup(cam_id, cal)),
+            # the calibration is the rendering camera itself: no model error to add to the corner noise's
+            # covariance (a lab's default, 2 mm and 0.25°, would claim several times the fixes' real error)
+            setup = CameraSetup(cam_id, cal, model_std_m=0.0, model_std_rad=0.0)
+            cam = self._cameras[cam_id] = _Camera(CameraPipeline(setup),
                                                   SyntheticCamera(model, self.markers.dictionary, SIDE_M, settings))
         return cam
 
