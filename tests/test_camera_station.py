@@ -135,6 +135,24 @@ def test_two_cameras_give_a_fix_each_for_a_robot_both_see(tmp_path, capsys):
             assert math.hypot(d["x"] - x, d["y"] - y) < 0.005, (robot, source, t)
 
 
+def test_the_workstation_ignores_unknown_and_duplicated_ids_and_counts_them(tmp_path, capsys):
+    model = camera_at(0.0)
+    write_calibration(tmp_path, "cam", model)
+    render = SyntheticCamera(model, "DICT_4X4_50", 0.15)
+    # R1, a marker of no robot (17) and two markers with R2's id, in each of 3 frames
+    bodies = robot_bodies({"R1": (-0.5, 0.1, 0.3), "R2": (0.3, -0.3, 1.0)}, MARKERS) + [
+        Body(0.6, 0.35, -0.5, 17, 0.25), Body(1.0, -0.2, 2.0, 2, 0.25)]
+    write_image_folder(tmp_path / "frames", [Frame(render.render(bodies, frame=k), 0.2 * k, k) for k in range(3)])
+    with CameraUdpReceiver(port=0) as rx:
+        (tmp_path / "station.toml").write_text(
+            f'[station]\nudp = ["127.0.0.1:{rx.address[1]}"]\n[cameras.c1]\ncalibration = "cam.toml"\nsource = "frames"\n')
+        assert main(["camera", "run", str(tmp_path / "station.toml"), "--print"]) == 0
+        captured = capsys.readouterr()
+        assert rx.wait_for(lambda s: s.fixes >= 3, 5.0)
+    assert [json.loads(x)["robot"] for x in captured.out.splitlines()] == ["R1"] * 3
+    assert "camera c1: 3 frames, 3 fixes, unknown ids 17 (3x), 6 duplicated-id detections refused" in captured.err
+
+
 def test_fixes_on_the_team_bus_come_from_the_camera_and_the_agents_accept_it(tmp_path):
     hub = InProcessHub()
     got = []
