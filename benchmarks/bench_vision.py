@@ -1,7 +1,8 @@
 """Camera workstation benchmark: detection time, accuracy on synthetic images, capture-to-bus latency, demo.
 
 Run: ``python benchmarks/bench_vision.py`` (``--frames N`` for the accuracy run, default 10,000; ``--demo`` also
-runs ``rhlf demo`` with the emulated and with the vision camera; ``--json`` for machine output).
+runs ``rhlf demo`` with the emulated and with the vision camera, ``--seeds N`` the emulated one with N noise
+seeds, ``--demo-only`` skips the rest; ``--json`` for machine output).
 
 The rig of the goals: 1280 × 720 frames, a camera 3 m above the floor with a 90° horizontal field of view (a
 little lens distortion, tilted 3°), three robots with 150 mm markers (an AmigoBot's top at 0.16 m, two P3-DX at
@@ -16,7 +17,9 @@ a 10 ms exposure.
 * capture -> fix published on the team bus (in-process bus; detection, pose, message encode, validation and
   delivery to a subscriber): median and p99 ms;
 * with ``--demo``: ``rhlf demo`` (A, B, C) with the emulated camera and with ``--camera vision``: each
-  follower's settling time (|e| < 0.05) per phase, their largest difference, and the wall times.
+  follower's settling time (|e| < 0.05) per phase, their largest difference, and the wall times; with
+  ``--seeds N`` also the emulated camera with noise seeds 1..N, the range of its own settling times per phase
+  (how much a different draw of the camera noise alone moves them) and whether the vision camera's fall inside.
 """
 from __future__ import annotations
 
@@ -126,17 +129,50 @@ def capture_to_bus(frames: int, seed: int) -> dict:
             "bus_cpu_ms_median": statistics.median(cpu), "bus_cpu_ms_p99": pct(cpu, 99)}
 
 
-def demo(camera: str) -> dict:
+def demo(camera: str, seed: int = 1) -> dict:
+    """``rhlf demo`` (A, B, C) with ``camera`` and its noise drawn from ``seed``: wall time, settling times."""
     import tempfile
 
     from rhlf.runtime.demo import run_demo
+    from rhlf.runtime.emulated import CameraSettings, TeamSettings
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        results = run_demo(out, "paper", plots=False, camera=camera)
+        results = run_demo(out, "paper", plots=False,
+                           settings_for=lambda _e: TeamSettings(camera=CameraSettings(kind=camera, seed=seed)))
         wall = time.perf_counter() - t0
     settle = {f"{r.experiment.key} {robot} {ph['name']}": ph["t_e"]
               for r in results for robot, f in r.document["followers"].items() for ph in f["phases"]}
-    return {"camera": camera, "wall_s": wall, "settling_s": settle}
+    return {"camera": camera, "seed": seed, "wall_s": wall, "settling_s": settle}
+
+
+def seed_spread(runs: list[dict]) -> dict[str, tuple[float, float] | None]:
+    """Per phase, the earliest and latest settling time over ``runs`` (None where a run never settles)."""
+    out: dict[str, tuple[float, float] | None] = {}
+    for k in runs[0]["settling_s"]:
+        ts = [r["settling_s"][k] for r in runs]
+        out[k] = None if any(t is None for t in ts) else (min(ts), max(ts))
+    return out
+
+
+def print_demo(emulated: list[dict], vis: dict) -> None:
+    for d in emulated + [vis]:
+        print(f"rhlf demo --camera {d['camera']} (seed {d['seed']}): wall {d['wall_s']:.0f} s; |e| < 0.05 after (s): "
+              + ", ".join(f"{k} {'never' if v is None else f'{v:.1f}'}" for k, v in d["settling_s"].items()))
+    emu = emulated[0]
+    diffs = [abs(vis["settling_s"][k] - v) for k, v in emu["settling_s"].items()
+             if v is not None and vis["settling_s"].get(k) is not None]
+    same = all((v is None) == (vis["settling_s"].get(k) is None) for k, v in emu["settling_s"].items())
+    print(f"settling times, vision against emulated camera (seed {emu['seed']}): largest difference "
+          f"{max(diffs, default=0.0):.2f} s (goal <= 1 s), the same phases settle: {same}")
+    if len(emulated) > 1:
+        spread = seed_spread(emulated)
+        widths = {k: hi - lo for k, (lo, hi) in ((k, v) for k, v in spread.items() if v is not None)}
+        inside = [k for k, v in spread.items() if v is not None and vis["settling_s"].get(k) is not None
+                  and v[0] <= vis["settling_s"][k] <= v[1]]
+        print(f"the emulated camera's own settling times over seeds {', '.join(str(r['seed']) for r in emulated)}: "
+              + ", ".join(f"{k} {'never in some' if v is None else f'{v[0]:.1f}-{v[1]:.1f}'}" for k, v in spread.items())
+              + f"; largest spread {max(widths.values(), default=0.0):.1f} s; the vision camera's inside the range "
+              f"in {len(inside)} of {len(spread)} phases")
 
 
 def main() -> int:
@@ -145,34 +181,32 @@ def main() -> int:
     ap.add_argument("--latency-frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--demo", action="store_true", help="also run rhlf demo with both cameras")
+    ap.add_argument("--demo-only", action="store_true", help="run only the demo comparison")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="with --demo: run the emulated camera with noise seeds 1..N (default 1) for its own spread")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    out = {"accuracy": accuracy_and_time(args.frames, args.seed), "bus": capture_to_bus(args.latency_frames, args.seed)}
-    if args.demo:
-        out["demo"] = [demo("emulated"), demo("vision")]
+    out: dict = {}
+    if not args.demo_only:
+        out = {"accuracy": accuracy_and_time(args.frames, args.seed), "bus": capture_to_bus(args.latency_frames, args.seed)}
+    if args.demo or args.demo_only:
+        out["demo"] = {"emulated": [demo("emulated", s) for s in range(1, args.seeds + 1)], "vision": demo("vision")}
     if args.json:
         print(json.dumps(out, indent=1))
         return 0
-    a, b = out["accuracy"], out["bus"]
-    print(f"detection + pose, 3 robots, 1280x720, one core: median {a['detect_ms_median']:.1f} ms, "
-          f"p99 {a['detect_ms_p99']:.1f} ms (goal <= 15 ms); CPU time of the thread: median "
-          f"{a['detect_cpu_ms_median']:.1f} ms, p99 {a['detect_cpu_ms_p99']:.1f} ms")
-    print(f"accuracy over {a['frames']} frames: RMS {a['rms_mm']:.2f} mm (max {a['max_mm']:.1f} mm), "
-          f"{a['rms_deg']:.3f} deg (goals <= 5 mm, <= 0.5 deg); wrong identities {a['wrong_identities']} (goal 0); "
-          f"detected {100 * a['detected_share']:.2f} % of visible markers (goal >= 99 %)")
-    print(f"capture -> fix on the bus: median {b['bus_ms_median']:.1f} ms, p99 {b['bus_ms_p99']:.1f} ms "
-          f"(goal p99 <= 20 ms); CPU time: median {b['bus_cpu_ms_median']:.1f} ms, p99 {b['bus_cpu_ms_p99']:.1f} ms")
+    if "accuracy" in out:
+        a, b = out["accuracy"], out["bus"]
+        print(f"detection + pose, 3 robots, 1280x720, one core: median {a['detect_ms_median']:.1f} ms, "
+              f"p99 {a['detect_ms_p99']:.1f} ms (goal <= 15 ms); CPU time of the thread: median "
+              f"{a['detect_cpu_ms_median']:.1f} ms, p99 {a['detect_cpu_ms_p99']:.1f} ms")
+        print(f"accuracy over {a['frames']} frames: RMS {a['rms_mm']:.2f} mm (max {a['max_mm']:.1f} mm), "
+              f"{a['rms_deg']:.3f} deg (goals <= 5 mm, <= 0.5 deg); wrong identities {a['wrong_identities']} (goal 0); "
+              f"detected {100 * a['detected_share']:.2f} % of visible markers (goal >= 99 %)")
+        print(f"capture -> fix on the bus: median {b['bus_ms_median']:.1f} ms, p99 {b['bus_ms_p99']:.1f} ms "
+              f"(goal p99 <= 20 ms); CPU time: median {b['bus_cpu_ms_median']:.1f} ms, p99 {b['bus_cpu_ms_p99']:.1f} ms")
     if "demo" in out:
-        emu, vis = out["demo"]
-        for d in (emu, vis):
-            print(f"rhlf demo --camera {d['camera']}: wall {d['wall_s']:.0f} s; |e| < 0.05 after (s): "
-                  + ", ".join(f"{k} {'never' if v is None else f'{v:.1f}'}" for k, v in d["settling_s"].items()))
-        diffs = [abs(vis["settling_s"][k] - v) for k, v in emu["settling_s"].items()
-                 if v is not None and vis["settling_s"].get(k) is not None]
-        same = all((v is None) == (vis["settling_s"].get(k) is None) for k, v in emu["settling_s"].items())
-        print(f"settling times, vision against emulated camera: largest difference "
-              f"{max(diffs, default=0.0):.2f} s (goal <= 1 s), the same phases settle: {same}")
+        print_demo(out["demo"]["emulated"], out["demo"]["vision"])
     return 0
 
 

@@ -36,6 +36,7 @@ __all__ = ["Body", "Occluder", "RenderSettings", "SyntheticCamera", "robot_bodie
 DEFAULT_TOP_RADIUS_M = 0.18
 _PAPER_SCALE = 1.5          # the white square around a marker, in marker sides
 _BLACK, _WHITE, _TOP, _SIDE = 25.0, 235.0, 60.0, 85.0
+_PAPER_TEXELS = round(4 * _PAPER_SCALE)   # the paper's side in quarter bits of the marker, per bit
 _FAR_M = 1e6            # where a sample's ray misses a plane: far from every body
 
 
@@ -165,15 +166,17 @@ class SyntheticCamera:
         return grey + 12.0 * grain
 
     def _paper(self, marker_id: int) -> np.ndarray:
-        """The marker on its white square as a texture of quarter bits: ``6·bits`` texels a side, the code's
-        ``4·bits`` texels in the middle (every bit edge on a texel edge, so a nearest look-up is exact)."""
+        """The marker on its white square as a texture of quarter bits (:data:`_PAPER_TEXELS` bits a side, the
+        code's ``4·bits`` texels in the middle: every bit edge on a texel edge, so a nearest look-up is exact)."""
         paper = self._papers.get(marker_id)
         if paper is None:
             k = self._bits
             img = cv2.aruco.generateImageMarker(self._dictionary, marker_id, k, borderBits=1)
             code = np.where(img > 127, _WHITE, _BLACK).astype(np.float32)
-            paper = np.full((6 * k, 6 * k), _WHITE, np.float32)
-            paper[k:5 * k, k:5 * k] = np.repeat(np.repeat(code, 4, 0), 4, 1)
+            side = _PAPER_TEXELS * k
+            m = (side - 4 * k) // 2
+            paper = np.full((side, side), _WHITE, np.float32)
+            paper[m:m + 4 * k, m:m + 4 * k] = np.repeat(np.repeat(code, 4, 0), 4, 1)
             self._papers[marker_id] = paper
         return paper
 
@@ -298,10 +301,10 @@ class SyntheticCamera:
         cu, su = math.cos(th), math.sin(th)
         mx, my = dx + b.offset_m * cu, dy + b.offset_m * su        # the marker's centre
         k = 4 * self._bits / self.side_m                            # texels of the paper per m
-        # texel coordinates (column along the marker's right, row down from its top edge) less half a texel,
-        # as the marker's right = (p - m)·(sin θ, -cos θ) and up = (p - m)·(cos θ, sin θ) make them: remap's
-        # nearest look-up rounds, so this takes the texel the sample is in; outside the paper nothing changes
-        c0 = 3 * self._bits - 0.5
+        # texel coordinates on the paper (column along the marker's right = (p - m)·(sin θ, -cos θ), row down
+        # from its top edge, against up = (p - m)·(cos θ, sin θ)) less half a texel: remap's nearest look-up
+        # rounds, so this takes the texel the sample is in; outside the paper nothing changes
+        c0 = 0.5 * _PAPER_TEXELS * self._bits - 0.5
         col = cv2.addWeighted(tx, k * su, ty, -k * cu, c0 - k * (mx * su - my * cu))
         row = cv2.addWeighted(tx, -k * cu, ty, -k * su, c0 + k * (mx * cu + my * su))
         cv2.remap(self._paper(b.marker_id), col, row, cv2.INTER_NEAREST, dst=out,
