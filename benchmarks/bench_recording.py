@@ -9,14 +9,15 @@ time) runs the whole scenario with its MCAP recording. Measured, over every call
   the control period (0.1 s);
 * the writer thread's work (JSON and CDR encoding, MCAP chunks, zstd), per robot cycle (off the control path);
 * the file's bytes per robot and second, extrapolated to a 10-minute three-robot run; with and without the
-  ROS 2 channels.
+  ROS 2 channels. ``--scenario line`` runs a real 10-minute three-robot run instead (three robots in a column
+  for 600 s of schedule time, lock-step in virtual time) and reports its bytes as measured.
 
 With ``--viewer S``: the agents' SIP-to-command latency in the lab layout (robots on the TCP emulator, the group
 server and each agent an ``rhlf run`` process on a loopback Zenoh bus, every process recording), for S seconds
 of schedule time without and then with ``rhlf view`` attached and a WebSocket client subscribed to every
 channel: p50 / p99 over every follower cycle of each run, from the agents' run logs.
 
-    python benchmarks/bench_recording.py [--duration S] [--ros2] [--viewer S]
+    python benchmarks/bench_recording.py [--scenario switch|line] [--duration S] [--ros2] [--viewer S]
 """
 from __future__ import annotations
 
@@ -76,11 +77,20 @@ def _pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else float("nan")
 
 
-def run(duration: float | None, ros2: bool, folder: Path) -> dict:
-    scenario = load_scenario("switch")
+def _scenario(name: str, folder: Path):
+    """``switch`` (the demo's), or ``line``: :data:`LAB_SCENARIO`, three robots in a column for 600 s."""
+    if name == "switch":
+        return load_scenario("switch"), "switch"
+    path = folder / "line.toml"
+    path.write_text(LAB_SCENARIO)
+    return load_scenario(str(path)), str(path)
+
+
+def run(duration: float | None, ros2: bool, folder: Path, scenario_name: str = "switch") -> dict:
+    scenario, ref = _scenario(scenario_name, folder)
     d = scenario.duration if duration is None else duration
-    path = folder / f"switch{'_ros2' if ros2 else ''}.mcap"
-    rec = _TimedRecording(path, lambda: 0.0, ros2, {"run": run_metadata("bench", "switch", "paper", "leader",
+    path = folder / f"{scenario.name}{'_ros2' if ros2 else ''}.mcap"
+    rec = _TimedRecording(path, lambda: 0.0, ros2, {"run": run_metadata("bench", ref, "paper", "leader",
                                                                         scenario.dt)})
     rec.recorder._queue.handle = WRITER.wrap(rec.recorder._queue.handle)
     original = RobotAgent._cycle
@@ -217,7 +227,11 @@ def lab_latency(seconds: float, viewer: bool, folder: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--duration", type=float, default=None, help="schedule time (s; default the scenario's 130 s)")
+    p.add_argument("--duration", type=float, default=None, help="schedule time (s; default the scenario's: "
+                                                                 "switch 180 s, line 600 s)")
+    p.add_argument("--scenario", choices=("switch", "line"), default="switch",
+                   help="switch (default: the demo's three robots, formation switches) or line: three robots in a "
+                        "column for 600 s, a 10-minute run whose bytes are measured, not extrapolated")
     p.add_argument("--ros2", action="store_true", help="with the ROS 2 channels too")
     p.add_argument("--viewer", type=float, default=None, metavar="S",
                    help="also the lab layout's latency without and with rhlf view (S s of schedule time each)")
@@ -231,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"p50 {1e3 * _pct(lat, 50):.2f} ms, p99 {1e3 * _pct(lat, 99):.2f} ms"
                       + (f"; the client received {r['client_messages']} messages" if viewer else ""))
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(args.duration, args.ros2, Path(tmp))
+        r = run(args.duration, args.ros2, Path(tmp), args.scenario)
     n = r["cycles"]
     hook_per_cycle = (sum(HOOK.wall) + sum(LINK.wall)) / n
     hook_cpu_per_cycle = (sum(HOOK.cpu) + sum(LINK.cpu)) / n
@@ -251,8 +265,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{100 * hook_cpu_per_cycle / _pct(CYCLE.cpu, 50):.1f} % CPU")
     print(f"writer thread (off the control path) per robot cycle: CPU {1e6 * sum(WRITER.cpu) / n:.0f} us")
     per_robot_s = r["bytes"] / r["robots"] / r["schedule_s"]
-    print(f"file: {r['bytes'] / 1e6:.2f} MB = {per_robot_s / 1e3:.2f} kB per robot and second; a 10-minute "
-          f"three-robot run: {3 * 600 * per_robot_s / 1e6:.1f} MB{' (with ROS 2 channels)' if args.ros2 else ''}")
+    ros = " (with ROS 2 channels)" if args.ros2 else ""
+    print(f"file: {r['bytes'] / 1e6:.2f} MB = {per_robot_s / 1e3:.2f} kB per robot and second{ros}")
+    if r["robots"] == 3 and r["schedule_s"] >= 600:
+        print(f"a {r['schedule_s'] / 60:.0f}-minute three-robot run, measured: {r['bytes'] / 1e6:.1f} MB{ros}")
+    else:
+        print(f"a 10-minute three-robot run, extrapolated: {3 * 600 * per_robot_s / 1e6:.1f} MB{ros} "
+              "(--scenario line measures one)")
     return 0
 
 
