@@ -22,9 +22,12 @@ channel: p50 / p99 over every follower cycle of each run, from the agents' run l
 from __future__ import annotations
 
 import argparse
+import json
+import re
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -35,6 +38,9 @@ from rhlf.recording.meta import run_metadata
 from rhlf.recording.tap import LinkTap, RunRecording
 from rhlf.runtime.agent import RobotAgent
 from rhlf.runtime.emulated import EmulatedTeam, TeamSettings
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from lab_setup import LabProcesses, column_scenario  # noqa: E402
 
 
 class _Timed:
@@ -110,113 +116,57 @@ def run(duration: float | None, ros2: bool, folder: Path, scenario_name: str = "
             "dropped": rec.dropped, "messages": rec.recorder.messages}
 
 
-LAB_SCENARIO = """
-name = "line"
-dt = 0.1
-duration = 600.0
-bearing = "leader"
-group_leader = "R1"
-[robots]
-R1 = { x = 2.0, y = 0.0, theta_deg = 0.0 }
-R2 = { x = 1.0, y = 0.0, theta_deg = 0.0 }
-R3 = { x = 0.0, y = 0.0, theta_deg = 0.0 }
-[[leader]]
-t0 = 0.0
-t1 = 600.0
-v = 0.1
-w = 0.02
-[formations.column]
-R2 = { kind = "sbos", leader = "R1", l = 1.0, psi_deg = 180.0 }
-R3 = { kind = "sbos", leader = "R2", l = 1.0, psi_deg = 180.0 }
-[[schedule]]
-t = 0.0
-formation = "column"
-[[phases]]
-name = "all"
-t0 = 0.0
-t1 = 600.0
-"""
+#: Three robots in a column for 600 s, the leader turning gently (a 10-minute run; the lab layout's runs take
+#: the first ``--viewer`` seconds).
+LAB_SCENARIO = column_scenario([("R1", 2.0), ("R2", 1.0), ("R3", 0.0)], 600.0, 0.1, 0.02)
+
+
+def _viewer_client(port: int, stop: threading.Event, received: dict) -> None:
+    """A Foxglove WebSocket client subscribed to every channel ``rhlf view`` advertises, counting messages."""
+    from websockets.sync.client import connect
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+        while not stop.is_set():
+            try:
+                data = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001 - the viewer stopped at the run's end
+                return
+            if isinstance(data, str) and json.loads(data).get("op") == "advertise":
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": c["id"], "channelId": c["id"]} for c in json.loads(data)["channels"]]}))
+            elif isinstance(data, bytes):
+                received["n"] += 1
 
 
 def lab_latency(seconds: float, viewer: bool, folder: Path) -> dict:
     """The followers' latencies (s) of one lab-layout run, with or without a viewer and a client."""
-    import json
-    import re
-    import socket
-    import subprocess
-    import threading
-
-    from aria_link.clock import RealClock
-    from aria_link.emulator import Emulator, RobotSpec
+    from aria_link.emulator import RobotSpec
     from rhlf.runtime.runlog import read_run_csv
 
-    emu = Emulator([RobotSpec("amigo-sh", name="R1", pose=(2.0, 0.0, 0.0)),
-                    RobotSpec("p3dx-sh", name="R2", pose=(1.0, 0.0, 0.0)),
-                    RobotSpec("p3dx-sh", name="R3", pose=(0.0, 0.0, 0.0))], "tcp", clock=RealClock(), tcp_port=0)
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        zport = sk.getsockname()[1]
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "line.toml").write_text(LAB_SCENARIO)
-    cfg = folder / "lab.toml"
-    robots = "".join(f'[robots.{n}]\nport = "{u}"\n' for n, u in emu.urls.items())
-    cfg.write_text(f'[team]\nname = "bench"\nclock = "real"\nlog_dir = "{folder / "logs"}"\n'
-                   f'[scenario]\nfile = "line.toml"\ngains = "fast"\n[camera]\nsource = "none"\n'
-                   f'[bus]\nbackend = "zenoh"\nlisten = ["tcp/127.0.0.1:{zport}"]\n'
-                   f'connect = ["tcp/127.0.0.1:{zport}"]\n{robots}')
-    procs = []
-
-    def start(*args):
-        log = open(folder / f"p{len(procs)}.log", "w")
-        p = subprocess.Popen([sys.executable, "-m", "aria_tools.rhlf_cli", *args], stdin=subprocess.PIPE,
-                             stdout=log, stderr=subprocess.STDOUT, text=True)
-        p.log_path = log.name
-        procs.append(p)
-        return p
-
-    def listening():
-        with socket.socket() as sk:
-            return sk.connect_ex(("127.0.0.1", zport)) == 0
-
+    lab = LabProcesses(folder, [RobotSpec("amigo-sh", name="R1", pose=(2.0, 0.0, 0.0)),
+                                RobotSpec("p3dx-sh", name="R2", pose=(1.0, 0.0, 0.0)),
+                                RobotSpec("p3dx-sh", name="R3", pose=(0.0, 0.0, 0.0))], LAB_SCENARIO, "bench",
+                       "fast", folder / "logs")
     received = {"n": 0}
     stop = threading.Event()
     try:
-        server = start("run", str(cfg), "--role", "server", "--duration", str(seconds))
-        while not listening() and server.poll() is None:
-            time.sleep(0.05)
+        server = lab.start("run", str(lab.cfg), "--role", "server", "--duration", str(seconds))
+        lab.wait(lambda: server.poll() is not None or lab.listening(), 120, "the server's bus listening")
         if viewer:
-            v = start("view", str(cfg), "--port", "0")
-            while not re.search(r"ws://127\.0\.0\.1:(\d+)", Path(v.log_path).read_text()):
-                time.sleep(0.05)
-            port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", Path(v.log_path).read_text()).group(1))
-
-            def client():
-                from websockets.sync.client import connect
-                with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-                    while not stop.is_set():
-                        try:
-                            data = ws.recv(timeout=0.5)
-                        except TimeoutError:
-                            continue
-                        except Exception:  # noqa: BLE001 - the viewer stopped at the run's end
-                            return
-                        if isinstance(data, str) and json.loads(data).get("op") == "advertise":
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": c["id"], "channelId": c["id"]} for c in json.loads(data)["channels"]]}))
-                        elif isinstance(data, bytes):
-                            received["n"] += 1
-            threading.Thread(target=client, daemon=True).start()
-        agents = [start("run", str(cfg), "--role", "agent", "--robot", n, "--duration", str(seconds))
+            v = lab.start("view", str(lab.cfg), "--port", "0")
+            serving = re.compile(r"ws://127\.0\.0\.1:(\d+)")
+            lab.wait(lambda: serving.search(lab.text(v)) or v.poll() is not None, 120, "the viewer serving")
+            port = int(serving.search(lab.text(v)).group(1))
+            threading.Thread(target=_viewer_client, args=(port, stop, received), daemon=True).start()
+        agents = [lab.start("run", str(lab.cfg), "--role", "agent", "--robot", n, "--duration", str(seconds))
                   for n in ("R1", "R2", "R3")]
         for p in [server, *agents]:
             p.wait(seconds + 120)
     finally:
         stop.set()
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                p.wait(20)
-        emu.close()
+        lab.close()
     lat = []
     for n in ("R2", "R3"):
         tr = read_run_csv(folder / "logs" / f"bench_{n}.csv")[n]

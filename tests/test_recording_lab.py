@@ -7,10 +7,8 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,39 +18,18 @@ pytest.importorskip("mcap")
 pytest.importorskip("foxglove")
 pytest.importorskip("websockets.sync.client")
 
-from aria_link.clock import RealClock  # noqa: E402
-from aria_link.emulator import Emulator, RobotSpec  # noqa: E402
+from aria_link.emulator import RobotSpec  # noqa: E402
 from rhlf.recording import reader  # noqa: E402
 
 from foxglove_client import FoxgloveClient  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from lab_setup import LabProcesses, column_scenario  # noqa: E402
+
 pytestmark = [pytest.mark.realtime, pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")]
 
 DURATION_S = 12.0         # the server repeats the formation every 5 s: twice while the viewer watches
-SCENARIO = """
-name = "line"
-dt = 0.1
-duration = 60.0
-bearing = "leader"
-group_leader = "R1"
-[robots]
-R1 = { x = 1.0, y = 0.0, theta_deg = 0.0 }
-R2 = { x = 0.0, y = 0.0, theta_deg = 0.0 }
-[[leader]]
-t0 = 0.0
-t1 = 60.0
-v = 0.1
-w = 0.0
-[formations.column]
-R2 = { kind = "sbos", leader = "R1", l = 1.0, psi_deg = 180.0 }
-[[schedule]]
-t = 0.0
-formation = "column"
-[[phases]]
-name = "all"
-t0 = 0.0
-t1 = 60.0
-"""
+SCENARIO = column_scenario([("R1", 1.0), ("R2", 0.0)], 60.0, 0.1)
 #: What the viewer must serve while the team runs (every channel the bus feeds).
 LIVE = {"/R1/pose", "/R2/pose", "/R1/estimate", "/R2/estimate", "/tf", "/scene", "/R1/state", "/R2/state",
         "/R1/clock", "/R2/clock", "/bus/heartbeat/server", "/bus/posture/R1", "/bus/posture/R2", "/bus/team/server",
@@ -62,76 +39,13 @@ TELEMETRY = {"/R1/control", "/R2/control", "/R1/sip", "/R2/sip", "/R2/desired", 
 LIVE |= TELEMETRY
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Lab:
+class Lab(LabProcesses):
     def __init__(self, tmp: Path) -> None:
+        super().__init__(tmp, [RobotSpec("amigo-sh", name="R1", pose=(1.0, 0.0, 0.0)),
+                               RobotSpec("p3dx-sh", name="R2", pose=(0.0, 0.0, 0.0))], SCENARIO, "rec",
+                         log_dir=tmp / "logs")
         self.tmp = tmp
-        self.emu = Emulator([RobotSpec("amigo-sh", name="R1", pose=(1.0, 0.0, 0.0)),
-                             RobotSpec("p3dx-sh", name="R2", pose=(0.0, 0.0, 0.0))], "tcp", clock=RealClock(),
-                            tcp_port=0)
-        self.zport = _free_port()
-        (tmp / "line.toml").write_text(SCENARIO)
         self.out = tmp / "logs"
-        self.cfg = tmp / "lab.toml"
-        self.cfg.write_text(f"""[team]
-name = "rec"
-clock = "real"
-log_dir = "{self.out}"
-[scenario]
-file = "line.toml"
-gains = "constant"
-[camera]
-source = "none"
-[bus]
-backend = "zenoh"
-listen = ["tcp/127.0.0.1:{self.zport}"]
-connect = ["tcp/127.0.0.1:{self.zport}"]
-[robots.R1]
-port = "{self.emu.urls['R1']}"
-[robots.R2]
-port = "{self.emu.urls['R2']}"
-""")
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, *args: str) -> subprocess.Popen:
-        log = open(self.tmp / f"p{len(self.procs)}.log", "w")
-        p = subprocess.Popen([sys.executable, "-m", "aria_tools.rhlf_cli", *args], stdin=subprocess.PIPE,
-                             stdout=log, stderr=subprocess.STDOUT, text=True)
-        p.log_path = log.name
-        self.procs.append(p)
-        return p
-
-    def text(self, p) -> str:
-        return Path(p.log_path).read_text()
-
-    def wait(self, cond, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                logs = "\n".join(f"--- {p.args[3:]}\n" + self.text(p)[-3000:] for p in self.procs)
-                raise AssertionError(f"{what} not within {timeout_s} s\n{logs}")
-            time.sleep(0.05)
-
-    def listening(self) -> bool:
-        with socket.socket() as s:
-            return s.connect_ex(("127.0.0.1", self.zport)) == 0
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-        self.emu.close()
 
 
 class LabClient(FoxgloveClient):

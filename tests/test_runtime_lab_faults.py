@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from csv import DictReader
 from pathlib import Path
 
@@ -20,117 +19,34 @@ import pytest
 
 pytest.importorskip("zenoh", reason="the lab layout needs the Zenoh bus (the 'team' extra)")
 
-from aria_link.clock import RealClock  # noqa: E402
-from aria_link.emulator import Emulator, RobotSpec  # noqa: E402
+from aria_link.emulator import RobotSpec  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from lab_setup import LabProcesses, column_scenario  # noqa: E402
 
 pytestmark = [pytest.mark.realtime, pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")]
 
-SCENARIO = """
-name = "long-line"
-dt = 0.1
-duration = 120.0
-bearing = "leader"
-group_leader = "R1"
-[robots]
-R1 = { x = 1.0, y = 0.0, theta_deg = 0.0 }
-R2 = { x = 0.0, y = 0.0, theta_deg = 0.0 }
-[[leader]]
-t0 = 0.0
-t1 = 120.0
-v = 0.15
-w = 0.0
-[formations.column]
-R2 = { kind = "sbos", leader = "R1", l = 1.0, psi_deg = 180.0 }
-[[schedule]]
-t = 0.0
-formation = "column"
-[[phases]]
-name = "all"
-t0 = 0.0
-t1 = 120.0
-"""
+SCENARIO = column_scenario([("R1", 1.0), ("R2", 0.0)], 120.0, 0.15, name="long-line")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config(tmp_path: Path, urls: dict[str, str], zport: int, extra: str = "") -> str:
-    (tmp_path / "line.toml").write_text(SCENARIO)
-    return f"""# lab layout test{extra}
-[team]
-name = "faults"
-clock = "real"
-[scenario]
-file = "line.toml"
-gains = "constant"
-[camera]
-source = "none"
-[bus]
-backend = "zenoh"
-listen = ["tcp/127.0.0.1:{zport}"]
-connect = ["tcp/127.0.0.1:{zport}"]
-[robots.R1]
-port = "{urls['R1']}"
-[robots.R2]
-port = "{urls['R2']}"
-"""
-
-
-class Lab:
-    """The emulator here, ``rhlf run`` processes for the roles; every process is ended on exit."""
+class Lab(LabProcesses):
+    """The emulator here, ``rhlf run`` processes for the roles (each its own output folder); every process is
+    ended on exit."""
 
     def __init__(self, tmp_path: Path) -> None:
+        super().__init__(tmp_path, [RobotSpec("amigo-sh", name="R1", pose=(1.0, 0.0, 0.0)),
+                                    RobotSpec("p3dx-sh", name="R2", pose=(0.0, 0.0, 0.0))], SCENARIO, "faults")
         self.tmp = tmp_path
-        self.emu = Emulator([RobotSpec("amigo-sh", name="R1", pose=(1.0, 0.0, 0.0)),
-                             RobotSpec("p3dx-sh", name="R2", pose=(0.0, 0.0, 0.0))], "tcp", clock=RealClock(),
-                            tcp_port=0)
-        self.zport = _free_port()
-        self.cfg = tmp_path / "lab.toml"
-        self.cfg.write_text(_config(tmp_path, self.emu.urls, self.zport))
-        self.procs: list[subprocess.Popen] = []
 
     def start(self, role: str, robot: str | None = None, cfg: Path | None = None) -> subprocess.Popen:
-        args = [sys.executable, "-m", "aria_tools.rhlf_cli", "run", str(cfg or self.cfg), "--role", role,
-                "--out", str(self.tmp / f"out-{role}-{robot or ''}-{len(self.procs)}")]
+        n = len(self.procs)
+        args = ["run", str(cfg or self.cfg), "--role", role, "--out", str(self.tmp / f"out-{role}-{robot or ''}-{n}")]
         if robot:
             args += ["--robot", robot, "-v"]
-        log = open(self.tmp / f"{role}-{robot or ''}-{len(self.procs)}.log", "w")
-        p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True)
-        p.log_path = log.name
-        self.procs.append(p)
+        p = super().start(*args, log_name=f"{role}-{robot or ''}-{n}.log")
         if role == "server":         # agents connect to its Zenoh router: start them once it listens
-            self.wait(lambda: p.poll() is not None or self._listening(), 60.0, "the server's bus listening")
+            self.wait(lambda: p.poll() is not None or self.listening(), 60.0, "the server's bus listening")
         return p
-
-    def _listening(self) -> bool:
-        with socket.socket() as s:
-            return s.connect_ex(("127.0.0.1", self.zport)) == 0
-
-    def speeds(self) -> dict[str, float]:
-        return {n: abs(v) for n, (v, _) in self.emu.true_velocities().items()}
-
-    def wait(self, cond, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                logs = "\n".join(f"--- {p.args[5:]}\n" + Path(p.log_path).read_text()[-3000:] for p in self.procs)
-                raise AssertionError(f"{what} not within {timeout_s} s\n{logs}")
-            time.sleep(0.02)
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-        self.emu.close()
 
 
 @pytest.fixture
@@ -225,7 +141,7 @@ def _csv_has(lab: Lab, robot: str, text: str) -> bool:
 
 def test_preflight_with_a_stale_configuration_refuses_to_start(lab):
     stale = lab.tmp / "stale.toml"
-    stale.write_text(lab.cfg.read_text().replace("# lab layout test", "# lab layout test, edited"))
+    stale.write_text(lab.cfg.read_text().replace("# lab layout", "# lab layout, edited", 1))
     server = lab.start("server")
     lab.start("agent", "R1")
     lab.start("agent", "R2", cfg=stale)
