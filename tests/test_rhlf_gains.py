@@ -1,4 +1,6 @@
 """Gain selection: bounds, the paper mode's cost against constant gains, grid versus scipy, fast mode rules."""
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -149,3 +151,16 @@ def test_noise_aware_fast_mode_lowers_gains_near_the_formation():
     g_plain, g_aware = plain.select(quiet).gains, aware.select(quiet).gains
     assert g_aware.k_y * 0.15 + g_aware.k_theta < g_plain.k_y * 0.15 + g_plain.k_theta
     assert FastGains(error_noise=(0.02, 0.037)).select(far).gains.k_y >= 4.0    # far away it still pushes
+
+
+def test_noise_aware_fast_mode_removes_a_large_heading_error_as_without_noise():
+    """A heading error ten times the noise (R3 of switch, 7 s into a noisy run) is removed with the gains the
+    noise-free design picks; weighing the stationary noise cost in full there kept k_y 2, k_θ 0.5 and left
+    e_θ to decay over seconds. Near the formation the noise still decides."""
+    noise = (0.032, 0.037)
+    far = GainContext(np.array([0.017, 0.070, -0.241]), 0.15, 0.0, 0.15, 0.0, error_noise=noise)
+    near = GainContext(np.array([0.005, 0.01, 0.01]), 0.15, 0.0, 0.15, 0.0, error_noise=noise)
+    free = FastGains().select(dataclasses.replace(far, error_noise=None)).gains
+    assert FastGains().select(far).gains == free
+    assert FastGains(noise_transient=False).select(far).gains.k_y <= 2.0
+    assert FastGains().select(near).gains.k_y <= 2.0

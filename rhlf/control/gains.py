@@ -199,6 +199,7 @@ class FastGains:
     lyapunov_rule: bool = True
     error_noise: tuple[float, float] = (0.0, 0.0)
     noise_weights: tuple[float, float, float] = (30.0, 30.0, 30.0)
+    noise_transient: bool = True
     backend: str = "auto"
     name: str = "fast"
     _grid: np.ndarray = field(init=False, repr=False)
@@ -320,7 +321,7 @@ class FastGains:
                               w_prev=ctx.w_prev, weights=self.weights, increments=inc, backend=self.backend)
         noise = self._noise(ctx)
         if noise != (0.0, 0.0):
-            j = j + self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt, noise)
+            j = j + self.noise_share(ctx.e, noise) * self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt, noise)
         mask = self._admissible(ctx)
         return j if mask is None else np.where(mask, j, np.inf)
 
@@ -330,6 +331,22 @@ class FastGains:
         if ctx.error_noise is None:
             return self.error_noise
         return round(ctx.error_noise[0], 4), round(ctx.error_noise[1], 4)
+
+    def noise_share(self, e: np.ndarray, noise: tuple[float, float]) -> float:
+        """Weight in [0, 1] of :meth:`noise_cost` at error e (m, m, rad) with error noise (σ m, σ rad).
+
+        The noise cost is stationary: what gains cost while they are kept, in the formation. Far from it they
+        are replaced within the horizon as the error falls, so their stationary noise cost is not paid, and
+        weighing it in full there picks gentle gains that leave a large e_θ to decay slowly. With
+        ``noise_transient`` the term is weighed by 1 / (1 + (‖e‖² / v_n)²), v_n = 2σ_e² + σ_θ² the expected
+        square of the error's noise: about 1 where the error is noise-sized, falling with (v_n/‖e‖²)² beyond.
+        (A share falling only as v_n/‖e‖² lets single noise spikes of the measured error pick high gains.)
+        """
+        if not self.noise_transient:
+            return 1.0
+        se, st = noise
+        ratio = float(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) / (2.0 * se * se + st * st)
+        return 1.0 / (1.0 + ratio * ratio)
 
     def noise_cost(self, kx: np.ndarray, ky: np.ndarray, kt: np.ndarray, v_d: float, dt: float,
                    noise: tuple[float, float] | None = None) -> np.ndarray:
