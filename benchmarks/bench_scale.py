@@ -12,7 +12,11 @@ received flat within 10 % from 3 to 12 robots (the server's may grow linearly); 
 Every process shares the machine's cores (here 2, with whatever else runs): the load average is printed with
 each run, and CPU shares are the processes' own CPU time, not wall time.
 
-Run: ``python benchmarks/bench_scale.py [--seconds 40] [--sizes 3,6,12]``.
+``--walls`` runs the column in a corridor 1.2 m wide: every agent then runs the safety layer, and hears of the
+teammates its sonar can reach (within 5.5 m) from the server's ``neighbours`` messages; what a follower
+receives is then bounded by how many robots fit within that distance, not by the team.
+
+Run: ``python benchmarks/bench_scale.py [--seconds 40] [--sizes 3,6,12] [--walls]``.
 """
 from __future__ import annotations
 
@@ -27,15 +31,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lab_layout import LabRun, Robot, run_lab_layout  # noqa: E402
 
 
-def column_scenario(n: int, seconds: float, folder: Path) -> tuple[Path, list[Robot]]:
-    """A scenario TOML of ``n`` robots in a column 1 m apart, and the robots at its initial poses."""
+def corridor_walls(n: int, seconds: float) -> list[tuple[float, float, float, float]]:
+    """The two walls (m) of a corridor 1.2 m wide along the column of ``n`` robots for its whole run."""
+    x0, x1 = -float(n + 1), 0.1 * (seconds + 30.0) + 2.0
+    return [(x0, 0.6, x1, 0.6), (x0, -0.6, x1, -0.6)]
+
+
+def column_scenario(n: int, seconds: float, folder: Path, walls: bool = False) -> tuple[Path, list[Robot]]:
+    """A scenario TOML of ``n`` robots in a column 1 m apart (with ``walls``, in a corridor 1.2 m wide: every
+    agent runs the safety layer and the server sends it its ``neighbours``), and the robots at its initial poses."""
     robots = [Robot("amigo-sh" if k == 1 else "p3dx-sh", f"R{k}", (-(k - 1) * 1.0, 0.0, 0.0)) for k in range(1, n + 1)]
     poses = "".join(f"{r.name} = {{ x = {r.pose[0]}, y = 0.0, theta_deg = 0.0 }}\n" for r in robots)
     relations = "".join(f'R{k} = {{ kind = "sbos", leader = "R{k - 1}", l = 1.0, psi_deg = 180.0 }}\n'
                         for k in range(2, n + 1))
     path = folder / f"column{n}.toml"
+    corridor = f"walls = {[list(w) for w in corridor_walls(n, seconds)]}\n" if walls else ""
     path.write_text(f'name = "column{n}"\ndescription = "{n} robots in a column"\ndt = 0.1\n'
-                    f'duration = {seconds + 30.0}\nbearing = "leader"\ngroup_leader = "R1"\n[robots]\n{poses}'
+                    f'duration = {seconds + 30.0}\nbearing = "leader"\ngroup_leader = "R1"\n{corridor}[robots]\n{poses}'
                     f'[[leader]]\nt0 = 0.0\nt1 = {seconds + 30.0}\nv = 0.1\nw = 0.0\n'
                     f'[formations.column]\n{relations}[[schedule]]\nt = 0.0\nformation = "column"\n')
     return path, robots
@@ -72,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=40.0, help="schedule time per run (s)")
     ap.add_argument("--sizes", default="3,6,12", help="team sizes, comma-separated")
+    ap.add_argument("--walls", action="store_true", help="the column in a corridor (the safety layer runs)")
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
     results = []
@@ -79,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         for n in sizes:
             folder = Path(tmp) / f"n{n}"
             folder.mkdir()
-            scenario, robots = column_scenario(n, args.seconds, folder)
-            results.append(summary(n, run_lab_layout(str(scenario), robots, "constant", args.seconds, folder)))
+            scenario, robots = column_scenario(n, args.seconds, folder, args.walls)
+            walls = corridor_walls(n, args.seconds) if args.walls else []
+            results.append(summary(n, run_lab_layout(str(scenario), robots, "constant", args.seconds, folder,
+                                                     walls=walls)))
             _print(results[-1])
     first, last = results[0], results[-1]
     for key, what in (("cpu_follower", "CPU per follower"), ("bytes_follower", "bytes received per follower")):

@@ -96,12 +96,13 @@ def _write_config(folder: Path, scenario: str, gains: str, port: int, urls: dict
 
 
 def run_lab_layout(scenario: str, robots: list[Robot], gains: str, seconds: float, folder: Path,
-                   server_timeout_s: float = 2.0) -> LabRun:
+                   server_timeout_s: float = 2.0, walls: list[tuple[float, float, float, float]] = ()) -> LabRun:
     """Run ``scenario`` (a built-in name or a TOML path) for ``seconds`` of schedule time in the lab layout;
     ``server_timeout_s``: the agents' (``team.server_timeout_s``; longer than the default 0.5 s, as a stall of
     the server's loop on a shared machine would hold the team until an operator's resume)."""
     folder.mkdir(parents=True, exist_ok=True)
     emu_args = [a for r in robots for a in ("--robot", f"{r.profile}:{r.name}@{r.pose[0]},{r.pose[1]},{r.pose[2]}")]
+    emu_args += ["--wall=" + ",".join(str(c) for c in w) for w in walls]       # "=": a wall may start with "-"
     emu = subprocess.Popen([sys.executable, "-m", "aria_tools.emulate", "--tcp", "0", "--sip-phases", "spread",
                             *emu_args], stdout=subprocess.PIPE, text=True)
     procs: dict[str, subprocess.Popen] = {}

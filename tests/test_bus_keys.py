@@ -41,11 +41,13 @@ def test_every_kind_has_its_key():
         == ["posture", "fix", "formation"]
 
 
-def test_every_posture_is_one_subscription_without_overlap():
-    keys = agent_interest("R3", ["R1", "R2"], every_posture=True)
-    assert "robot/*/posture" in keys and "robot/R1/status" in keys and "robot/R2/plan" in keys
-    for key in ("robot/R1/posture", "robot/R2/posture", "robot/R3/fix/server", "robot/R2/plan"):
-        assert sum(matches(e, key) for e in keys) == 1, f"{key} would arrive more than once"
+def test_a_neighbours_message_reaches_only_the_robot_it_is_addressed_to():
+    from rhlf.runtime.messages import neighbours_body
+    msg = Message("neighbours", "server", 1, 1.0, neighbours_body("R3", {}))
+    assert key_of("rhlf/t", msg) == "rhlf/t/robot/R3/neighbours/server"
+    assert any(matches(e, "robot/R3/neighbours/server") for e in agent_interest("R3", ["R2"]))
+    assert not any(matches(e, "robot/R3/neighbours/server") for e in agent_interest("R4", ["R3"]))
+    assert not any(matches(e, "robot/R1/posture") for e in agent_interest("R3", ["R2"]))    # no other postures
 
 
 @pytest.mark.parametrize("expression, key, hit", [

@@ -92,7 +92,7 @@ def test_telemetry_reaches_observers_only():
     buses["server"].set_interest(server_interest(camera_fixes=True))
     buses["R1"].set_interest(agent_interest("R1"))
     buses["R2"].set_interest(agent_interest("R2", ["R1"]))
-    buses["R3"].set_interest(agent_interest("R3", ["R1", "R2"], every_posture=True))
+    buses["R3"].set_interest(agent_interest("R3", ["R1", "R2"]))
     got: dict[str, list[str]] = {n: [] for n in buses}
     for n, b in buses.items():
         b.subscribe(None, lambda m, n=n: got[n].append(m.sender))

@@ -165,3 +165,31 @@ def test_a_server_restarted_mid_valley_continues_the_teams_column():
         assert all(a.core.schedule == new.schedule for n, a in team.agents.items() if n != "R1")
         assert new.schedule.formation_at(t).name == "column" and new.narrow.switches == [(t_column, "column")]
         assert team.emulator.world.contacts == 0, team.emulator.world.contact_log
+
+
+def _long_column(n: int) -> str:
+    robots = "".join(f'R{k} = {{ x = {-(k - 1) * 1.0}, y = 0.0, theta_deg = 0.0, profile = "p3dx-sh" }}\n'
+                     for k in range(1, n + 1))
+    relations = "".join(f'R{k} = {{ kind = "sbos", leader = "R{k - 1}", l = 1.0, psi_deg = 180.0 }}\n'
+                        for k in range(2, n + 1))
+    return (f'name = "long_column"\ndt = 0.1\nduration = 20.0\ngroup_leader = "R1"\n'
+            f'walls = [[-10.0, 0.6, 10.0, 0.6], [-10.0, -0.6, 10.0, -0.6]]\n[robots]\n{robots}'
+            f'[[leader]]\nt0 = 0.0\nt1 = 20.0\nv = 0.1\nw = 0.0\n[formations.column]\n{relations}'
+            f'[[schedule]]\nt = 0.0\nformation = "column"\n[[phases]]\nname = "run"\nt0 = 0.0\nt1 = 20.0\n')
+
+
+def test_a_guarded_agent_hears_its_leaders_and_the_teammates_its_sonar_can_reach_only(tmp_path):
+    path = tmp_path / "long_column.toml"
+    path.write_text(_long_column(8))                      # 8 robots 1 m apart in a corridor
+    with EmulatedTeam(load_scenario(path), TeamSettings(gains="constant")) as team:
+        heard = []
+        team.agents["R8"].bus.subscribe(None, lambda m: heard.append((m.kind, m.sender)))
+        team.run(3.0)
+        rear = team.agents["R8"]
+        assert rear.guard is not None and rear.team.robots() == ["R7"]          # its leader's postures only
+        assert sorted(rear.nearby.robots()) == ["R3", "R4", "R5", "R6"]      # within 5.5 m, but its leader
+        assert {s for k, s in heard if k == "posture"} == {"R7"}
+        assert {k for k, _ in heard} <= {"posture", "status", "plan", "heartbeat", "formation", "command", "fix",
+                                          "neighbours"}
+        mid = team.agents["R4"]
+        assert sorted(mid.nearby.robots()) == ["R1", "R2", "R5", "R6", "R7", "R8"]

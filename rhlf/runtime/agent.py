@@ -194,6 +194,8 @@ class RobotAgent:
         self._mono = clock.now if clock.is_virtual else time.monotonic
         """The agent's monotonic clock (s) for arrival times: virtual time in a virtual run."""
         self.team = TeamView(self.settings.stale_after_s, self._mono)
+        self.nearby = TeamView(self.settings.stale_after_s, self._mono)
+        """The teammates the server's ``neighbours`` messages name (for the safety layer)."""
         self.clock_offset = ClockOffset()
         self.watch = ServerWatch(self.settings.server_timeout_s, self.settings.command_window_s, self._mono,
                                  self.team_now)
@@ -242,6 +244,7 @@ class RobotAgent:
         self._limits_body = limits_body(core.limits)
         self._event(f"limits {describe(core.limits)}")
         bus.subscribe("heartbeat", self._on_heartbeat)
+        bus.subscribe("neighbours", self._on_neighbours)
         robot.add_listener(self._on_sip)
         robot.add_link_listener(self._on_link)
         robot.enable_motors()
@@ -290,6 +293,10 @@ class RobotAgent:
         if self.settings.telemetry:
             self._publish_telemetry(self.team_now(), {"fix": telemetry_fix(b, msg.sender, outcome)})
 
+    def _on_neighbours(self, msg: Message) -> None:
+        if msg.body["target"] == self.name and self._authorised(msg):
+            self.nearby.on_neighbours(msg)
+
     def _on_formation(self, msg: Message) -> None:
         if not self._authorised(msg) or not isinstance(self.core, FollowerCore):
             return
@@ -310,11 +317,10 @@ class RobotAgent:
     def _listen_to_leaders(self) -> None:
         """Receive from the bus what is addressed to this robot, the server's team-wide messages and the
         postures, states and plans of every leader this robot follows anywhere in its schedule (so a formation
-        switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`); with the safety layer,
-        every robot's postures too."""
+        switch needs no new subscription), nothing else (:mod:`rhlf.runtime.bus_keys`); the safety layer's other
+        teammates come addressed to it (the server's ``neighbours``)."""
         leaders = leaders_over(self.core.schedule, self.name) if isinstance(self.core, FollowerCore) else ()
-        # its safety layer tells teammates' echoes by every robot's posture
-        self._direct_bus.set_interest(agent_interest(self.name, leaders, every_posture=self.guard is not None))
+        self._direct_bus.set_interest(agent_interest(self.name, leaders))
 
     # ------------------------------------------------------------------ the group server
     def team_now(self) -> float:
@@ -560,7 +566,7 @@ class RobotAgent:
         v, w = d.v, d.w
         if self.guard is not None and own is not None and (v or w):
             goal = (d.row["x_d"], d.row["y_d"]) if "x_d" in d.row else None
-            v, w = self.guard.adjust(t_team, own, getattr(sip, "sonar", None), v, w, self.team, goal)
+            v, w = self.guard.adjust(t_team, own, getattr(sip, "sonar", None), v, w, (self.nearby, self.team), goal)
             d = replace(d, v=v, w=w)       # the log and the recording keep the command sent
         if self.robot.link_state is LinkState.CONNECTED:
             self._send(v, w)

@@ -1,7 +1,8 @@
 """The team bus's key space: where each message goes, and what each member subscribes to.
 
-A follower needs its leaders' postures, statuses and plans, the messages addressed to it and the server's
-team-wide messages, nothing else; so messages are keyed by the robot they are about or addressed to, and
+A follower needs its leaders' postures, statuses and plans, the messages addressed to it (with the safety
+layer, the server's ``neighbours``: the teammates its sonar can reach) and the server's team-wide messages,
+nothing else; so messages are keyed by the robot they are about or addressed to, and
 each member subscribes to just those keys (the Zenoh router then forwards nothing else to it, and an
 agent's cost does not grow with the team). Keys, under the team's prefix (``rhlf/<team name>``):
 
@@ -10,7 +11,8 @@ agent's cost does not grow with the team). Keys, under the team's prefix (``rhlf
                                        ``status``, ``plan``, ``clock``, ``preflight``; and
                                        ``telemetry``, which only observers hear
 ``robot/<name>/<kind>/<sender>``       what ``sender`` addresses to robot ``name``: ``fix`` (the server or
-                                       a camera workstation), ``command``, ``heartbeat`` (the server)
+                                       a camera workstation), ``command``, ``heartbeat``, ``neighbours``
+                                       (the server)
 ``team/<kind>/<sender>``               team-wide: ``formation``, ``team``, a ``command`` to ``*``, a
                                        ``heartbeat`` without a target
 =====================================  ==================================================================
@@ -33,14 +35,14 @@ EVERYTHING = ("**",)
 #: What a follower hears of each of its leaders.
 LEADER_KINDS = ("posture", "status", "plan")
 #: Kinds addressed to one robot (keyed ``robot/<name>/<kind>/<sender>``) when they name it.
-ADDRESSED_KINDS = frozenset({"fix", "command", "heartbeat"})
+ADDRESSED_KINDS = frozenset({"fix", "command", "heartbeat", "neighbours"})
 
 
 def _addressee(kind: str, body: Mapping) -> str | None:
     if kind == "fix":
         return body.get("robot")
     target = body.get("target")
-    return target if kind in ("command", "heartbeat") and target not in (None, "*") else None
+    return target if kind in ("command", "heartbeat", "neighbours") and target not in (None, "*") else None
 
 
 def key_of(prefix: str, msg: Message) -> str:
@@ -70,14 +72,12 @@ def leaders_over(schedule: Schedule, robot: str) -> tuple[str, ...]:
     return tuple(r for r in schedule.robots if r in found)
 
 
-def agent_interest(robot: str, leaders: Iterable[str] = (), every_posture: bool = False) -> tuple[str, ...]:
+def agent_interest(robot: str, leaders: Iterable[str] = ()) -> tuple[str, ...]:
     """An agent's key expressions: what is addressed to it, the server's team-wide messages (not the ``team``
-    snapshot) and its ``leaders``' :data:`LEADER_KINDS`; with ``every_posture`` every robot's posture instead of
-    its leaders' (one expression for all, so no posture arrives twice through overlapping subscriptions)."""
+    snapshot) and its ``leaders``' :data:`LEADER_KINDS`."""
     keys = [f"robot/{robot}/*/*", "team/heartbeat/*", "team/formation/*", "team/command/*"]
-    keys += [f"robot/{leader}/{kind}" for leader in leaders for kind in LEADER_KINDS
-             if not (every_posture and kind == "posture")]
-    return tuple(keys) + (("robot/*/posture",) if every_posture else ())
+    keys += [f"robot/{leader}/{kind}" for leader in leaders for kind in LEADER_KINDS]
+    return tuple(keys)
 
 
 def server_interest(camera_fixes: bool = False) -> tuple[str, ...]:

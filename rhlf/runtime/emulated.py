@@ -41,6 +41,7 @@ from .assembly import camera_poll, emulated_camera, emulated_robots
 from .bus import InProcessBus, InProcessHub, TeamBus
 from .bus_keys import EVERYTHING
 from .calibration_store import CalibrationSettings
+from .guard import NEIGHBOUR_RADIUS_M
 from .limits import robot_limits
 from .runlog import RunLog
 from .server import GroupServer
@@ -198,11 +199,17 @@ class EmulatedTeam:
                              camera_poll=camera_poll(self.camera) if self.vision is None else None,
                              start_delay_s=self.scenario.dt, epoch=epoch, camera_required=True,
                              camera_ids=self.vision.ids if self.vision is not None else (),
-                             narrow=narrow_watch(self.scenario))
+                             narrow=narrow_watch(self.scenario),
+                             neighbour_radius_m=NEIGHBOUR_RADIUS_M if self._guarded() else None)
         if self.recording is not None:      # the recording keeps every message of the team, the server's own too
             bus.set_interest(EVERYTHING)
             bus.subscribe(None, self.recording.on_bus)
         return server
+
+    def _guarded(self) -> bool:
+        """Whether the agents run the safety layer."""
+        a = self.settings.avoidance
+        return a if a is not None else bool(self.scenario.walls)
 
     def kill_server(self) -> None:
         """Fault: the group server dies (as by SIGKILL): no more heartbeats, fixes or commands."""
@@ -254,7 +261,7 @@ class EmulatedTeam:
                                  lockstep_wait_s=s.lockstep_wait_s, missed_sip_after_s=None,
                                  server_timeout_s=s.server_timeout_s, command_window_s=s.command_window_s,
                                  max_clock_offset_s=s.max_clock_offset_s,
-                                 avoidance=s.avoidance if s.avoidance is not None else bool(self.scenario.walls),
+                                 avoidance=self._guarded(),
                                  telemetry=s.telemetry)
         program = None if s.teleop else s.leader_program if s.leader_program is not None else self.scenario.leader
         for name in self.scenario.robots:

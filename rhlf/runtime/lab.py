@@ -53,6 +53,7 @@ from .bus_keys import EVERYTHING
 from .config import LabConfig
 from .demo import write_summary
 from .emulated import CameraSettings, EmulatedTeam, TeamSettings, narrow_watch
+from .guard import NEIGHBOUR_RADIUS_M
 from .limits import LimitsTable, describe, lowered, raised_by, robot_limits
 from .messages import Codec
 from .plots import plot_run, plotting_available
@@ -370,7 +371,8 @@ def _run_real_time(cfg: LabConfig, role: str, only: str | None, out: Path, durat
                                  heartbeat_period_s=cfg.heartbeat_period_s, config_hash=cfg.config_hash,
                                  code_version=code_version(), camera_required=cfg.camera.source != "none",
                                  camera_ids=cfg.camera.ids, camera_check=_camera_check(cfg),
-                                 narrow=narrow_watch(cfg.scenario))
+                                 narrow=narrow_watch(cfg.scenario),
+                                 neighbour_radius_m=NEIGHBOUR_RADIUS_M if cfg.scenario.walls else None)
             if recording is not None:       # the recording keeps every message of the team, the server's own too
                 buses[-1].set_interest(EVERYTHING)
                 buses[-1].subscribe(None, recording.on_bus)

@@ -55,6 +55,10 @@ Kinds and their bodies:
     ``robot``, ``t0`` (s, team time of the first command), ``dt`` (s, > 0, each command's period), ``v`` and
     ``w`` (lists of 1–:data:`MAX_PLAN_STEPS` commands, m/s and rad/s, equally long), ``known`` (false: the
     robot's future is not known, e.g. a teleoperated leader, and ``v``/``w`` are its one current command).
+``neighbours`` (the group server, each period, to each robot running the safety layer that has teammates
+    within :data:`rhlf.runtime.guard.NEIGHBOUR_RADIUS_M` other than its leaders; once empty when the last left)
+    ``target`` (the robot), ``near``: [[robot, t_pose s, x m, y m, theta rad, v m/s, w rad/s], ...] from the
+    teammates' latest postures, rounded to :data:`NEIGHBOUR_DECIMALS` decimals.
 ``team`` (the group server: every robot's latest posture and who is lost)
     ``postures``: {robot: posture body}, ``lost``: [robot ids], ``formation``: name in force or null.
 ``telemetry`` (an agent, about its own robot, for observers only: no agent or server subscribes to it; once
@@ -91,9 +95,9 @@ VERSION = 1
 #: Largest encoded message accepted (bytes).
 MAX_MESSAGE_BYTES = 64 * 1024
 KINDS = ("posture", "status", "fix", "formation", "command", "team", "heartbeat", "clock", "preflight", "plan",
-         "telemetry")
+         "telemetry", "neighbours")
 #: Kinds only the configured group server may send.
-SERVER_KINDS = frozenset({"fix", "formation", "command", "team", "heartbeat"})
+SERVER_KINDS = frozenset({"fix", "formation", "command", "team", "heartbeat", "neighbours"})
 #: Kinds an agent sends about its own robot (the body's ``robot`` must be the sender).
 ROBOT_KINDS = frozenset({"posture", "status", "clock", "preflight", "plan", "telemetry"})
 #: Kinds only observers (``rhlf view``, recorders) subscribe to.
@@ -102,6 +106,10 @@ OBSERVER_KINDS = frozenset({"telemetry"})
 MAX_PLAN_STEPS = 100
 #: Decimals a plan's commands are sent with (0.1 mm/s, 0.1 mrad/s: below what the robot resolves).
 PLAN_DECIMALS = 4
+#: Decimals a neighbours message's numbers are sent with (1 mm, 1 mrad, 1 mm/s, 1 ms).
+NEIGHBOUR_DECIMALS = 3
+#: Most teammates in one neighbours message.
+MAX_NEIGHBOURS = 256
 #: Decimals a telemetry message's numbers are sent with (0.01 mm, 0.01 mrad, 10 µs).
 TELEMETRY_DECIMALS = 5
 #: The optional numbers of a telemetry message's ``control`` (a run-log row) and ``sip`` objects.
@@ -202,6 +210,17 @@ def _check_status(b: Mapping, where: str) -> None:
         fields.number(e[0], join(path, 0))
         fields.ident(e[1], join(path, 1))
         fields.number(e[2], join(path, 2), lo=0.0)
+
+
+def _check_neighbours(b: Mapping, where: str) -> None:
+    _ident(b, "target", where)
+    for i, e in enumerate(_list(b, "near", where, MAX_NEIGHBOURS)):
+        path = join(join(where, "near"), i)
+        if not isinstance(e, list) or len(e) != 7:
+            raise FieldError(path, "must be [robot, t_pose s, x m, y m, theta rad, v m/s, w rad/s]")
+        fields.ident(e[0], join(path, 0))
+        for k in range(1, 7):
+            fields.number(e[k], join(path, k))
 
 
 def _check_heartbeat(b: Mapping, where: str) -> None:
@@ -343,7 +362,7 @@ def _check_telemetry(b: Mapping, where: str) -> None:
         _text(f, "outcome", at, 64)
 
 
-_CHECKS = {"plan": _check_plan, "telemetry": _check_telemetry, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
+_CHECKS = {"neighbours": _check_neighbours, "plan": _check_plan, "telemetry": _check_telemetry, "posture": _check_posture, "status": _check_status, "fix": _check_fix,
            "formation": _check_formation, "command": _check_command, "team": _check_team,
            "heartbeat": _check_heartbeat, "clock": _check_clock, "preflight": _check_preflight}
 
@@ -436,6 +455,14 @@ def authorised(msg: Message, server_id: str, cameras: frozenset[str] | tuple[str
 
 
 # ------------------------------------------------------------------------------------------ body builders
+
+def neighbours_body(target: str, postures: Mapping[str, Mapping]) -> dict:
+    """Body of a ``neighbours`` message to ``target`` from teammates' posture bodies (robot -> body)."""
+    d = NEIGHBOUR_DECIMALS
+    return {"target": target, "near": [[r, round(float(b["t_pose"]), d), *(round(float(b[k]), d) for k in
+                                                                           ("x", "y", "theta", "v", "w"))]
+                                       for r, b in postures.items()]}
+
 
 def posture_body(robot: str, t_pose: float, x: float, y: float, theta: float, v: float, w: float,
                  state: str = "running", std: tuple[float, float, float] | None = None,

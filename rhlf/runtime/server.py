@@ -11,6 +11,8 @@ thread in real time):
 * once every robot has reported a posture (every estimator initialised by the camera: the paper's "posture
   initialisation"), sends ``start`` with the team time at which schedule time 0 falls;
 * publishes a ``team`` snapshot: every robot's posture and the robots that are lost;
+* with ``neighbour_radius_m`` (the agents run the safety layer), sends each robot its ``neighbours``: the
+  teammates near it but its leaders, so that no agent subscribes to every robot's postures;
 * reports a robot *lost* when no posture of it arrived for ``lost_after_s`` (logged once, kept in
   :attr:`GroupServer.lost_events`), and *back* when postures return;
 * stops the whole group (``stop`` to everyone) when the group leader stops, exits or loses its link, when a
@@ -31,6 +33,7 @@ the team stays in its column and goes back to its formation when the robots repo
 from __future__ import annotations
 
 import logging
+import math
 import secrets
 import socket
 import threading
@@ -41,8 +44,8 @@ from rhlf.formation.graph import FormationError, Schedule
 from rhlf.formation.narrow import NarrowWatch, room_reports
 
 from .bus import TeamBus
-from .bus_keys import server_interest
-from .messages import Message, MessageError, authorised, fix_body
+from .bus_keys import leaders_over, server_interest
+from .messages import Message, MessageError, authorised, fix_body, neighbours_body
 from .schedule_msg import schedule_from_entries, schedule_to_dict
 from .team_state import DOWN_STATES
 
@@ -72,8 +75,12 @@ class GroupServer:
                  config_hash: str = "", code_version: str = "", preflight: bool = True,
                  camera_required: bool = False, camera_check: Callable[[], list[str]] | None = None,
                  mono: Callable[[], float] | None = None, camera_ids: tuple[str, ...] = (),
-                 marker_window_s: float = 2.0, narrow: NarrowWatch | None = None) -> None:
+                 marker_window_s: float = 2.0, narrow: NarrowWatch | None = None,
+                 neighbour_radius_m: float | None = None) -> None:
         """
+        :param neighbour_radius_m: send each robot, every step once the team started, its teammates within this
+            distance (m) but its leaders (``neighbours``: their latest postures, compact), for its safety layer
+            to tell teammates' echoes from obstacles; None: none are sent (no robot runs the layer).
         :param narrow: switches the team to its column in narrow passages from the robots' room reports
             (their postures' ``room``; :mod:`rhlf.formation.narrow`); the new schedule goes out at once.
         :param mono: the server's monotonic clock (s) for arrival times and its own timers (default ``now``).
@@ -123,6 +130,9 @@ class GroupServer:
         self.marker_window_s = marker_window_s
         self.marker_seen: dict[str, float] = {}
         """Robot -> when (s, ``mono``) the latest camera fix of it arrived."""
+        self.neighbour_radius_m = neighbour_radius_m
+        self._near_sent: dict[str, bool] = {}
+        self._leaders: tuple[Schedule, dict[str, frozenset[str]]] | None = None
         self._reported_schedules: dict[str, list] = {}
         """Every follower's latest reported schedule entries (its ``status``)."""
         self._schedule_known = narrow is None
@@ -414,9 +424,26 @@ class GroupServer:
         if asking and self.group_stopped is None:
             self.stop_group("; ".join(f"{r}: {why}" for r, why in asking))
         self._announce_hold()
+        if self.neighbour_radius_m is not None and self.t0 is not None:
+            self._send_neighbours(postures, seen, mono)
         ts = self.schedule_time()
         self._send("team", {"postures": postures, "lost": sorted(self.lost),
                             "formation": self.schedule.formation_at(max(ts, 0.0)).name if ts is not None else None})
+
+    def _send_neighbours(self, postures: dict, seen: dict, mono: float) -> None:
+        """To each robot, its teammates within ``neighbour_radius_m`` but its leaders (whose postures it hears
+        itself), from their postures received within ``lost_after_s``; an empty list once when none is left."""
+        if self._leaders is None or self._leaders[0] != self.schedule:
+            self._leaders = (self.schedule, {r: frozenset(leaders_over(self.schedule, r)) for r in self.schedule.robots})
+        leaders = self._leaders[1]
+        fresh = {r: b for r, b in postures.items() if mono - seen[r] <= self.lost_after_s}
+        reach = self.neighbour_radius_m
+        for r, b in fresh.items():
+            near = {o: q for o, q in fresh.items() if o != r and o not in leaders.get(r, ())
+                    and math.hypot(q["x"] - b["x"], q["y"] - b["y"]) <= reach}
+            if near or self._near_sent.get(r):
+                self._send("neighbours", neighbours_body(r, near))
+            self._near_sent[r] = bool(near)
 
     def _learn_schedule(self, now: float) -> None:
         """Once every follower has reported the schedule it runs: continue the newest one the narrow-passage

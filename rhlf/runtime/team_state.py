@@ -62,9 +62,18 @@ class TeamView:
 
     def on_posture(self, msg: Message) -> None:
         b = msg.body
-        rec = PostureRecord(b["robot"], float(b["t_pose"]), Pose(b["x"], b["y"], b["theta"]), float(b["v"]),
-                            float(b["w"]), b["state"], msg.seq, self.mono() if self.mono is not None else None,
-                            tuple(b["std"]) if b.get("std") is not None else None)
+        self._keep(PostureRecord(b["robot"], float(b["t_pose"]), Pose(b["x"], b["y"], b["theta"]), float(b["v"]),
+                                 float(b["w"]), b["state"], msg.seq, self.mono() if self.mono is not None else None,
+                                 tuple(b["std"]) if b.get("std") is not None else None))
+
+    def on_neighbours(self, msg: Message) -> None:
+        """Keep the teammates of a server's ``neighbours`` message (their postures as it relayed them)."""
+        arrival = self.mono() if self.mono is not None else None
+        for robot, t_pose, x, y, theta, v, w in msg.body["near"]:
+            self._keep(PostureRecord(robot, float(t_pose), Pose(x, y, theta), float(v), float(w), "running", msg.seq,
+                                     arrival))
+
+    def _keep(self, rec: PostureRecord) -> None:
         with self._lock:
             old = self._postures.get(rec.robot)
             if old is not None and (rec.t_pose < old.t_pose or (rec.t_pose == old.t_pose and rec.seq <= old.seq)):
@@ -121,6 +130,15 @@ class TeamView:
                 if age > self.stale_after_s + 1e-9:
                     return f"posture of leader {r} is {age:.2f} s old (limit {self.stale_after_s:g} s)"
         return None
+
+    def fresh_states_at(self, t: float) -> dict[str, RobotState]:
+        """Every robot whose posture is fresh (see the module docstring), extrapolated to time t (s)."""
+        now = self.mono() if self.mono is not None else None
+        with self._lock:
+            recs = [p for p in self._postures.values()
+                    if (now - p.arrival if now is not None and p.arrival is not None else t - p.t_pose)
+                    <= self.stale_after_s + 1e-9]
+        return {p.robot: p.state_at(t, self.stale_after_s) for p in recs}
 
     def states_at(self, robots: Iterable[str], t: float) -> Mapping[str, RobotState]:
         """The robots' states extrapolated to time t (s), for those with a posture."""
