@@ -92,6 +92,8 @@ def test_every_channel_one_message_per_cycle_per_robot(run):
         for ch in PER_CYCLE:
             assert counts[f"/{n}/{ch}"] == cycles[n], (n, ch)
         assert counts[f"/{n}/sip"] == cycles[n] - missed[n]
+        seqs = [it.message["seq"] for it in reader.messages(out / "run.mcap", [f"/{n}/sip"])]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "each SIP once, by its number"
         assert counts[f"/{n}/estimate"] == counts[f"/{n}/pose"] == counts[f"/ros/{n}/odom"]
         assert cycles[n] - 10 < counts[f"/{n}/estimate"] < cycles[n]     # the first cycles before the first fix
         assert counts[f"/ros/{n}/cmd_vel"] == cycles[n]

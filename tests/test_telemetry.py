@@ -20,8 +20,8 @@ P = "rhlf/t"
 
 
 def _sip(t: float = 5.0):
-    return SimpleNamespace(t=t, pose=(1.2345678, -0.5, 0.25), v=0.3, w=-0.1, left_wheel=0.31, right_wheel=0.29,
-                           battery=12.7, stalled=False, motors_enabled=True, estop=False,
+    return SimpleNamespace(t=t, sip_count=7, pose=(1.2345678, -0.5, 0.25), v=0.3, w=-0.1, left_wheel=0.31,
+                           right_wheel=0.29, battery=12.7, stalled=False, motors_enabled=True, estop=False,
                            sonar=(0.5, None, 4.999) + (None,) * 13)
 
 
@@ -44,7 +44,7 @@ def test_a_cycles_telemetry_round_trips_with_the_recordings_field_names():
     c, s = back.body["control"], back.body["sip"]
     assert c["e_x"] == 0.01235 and c["t_schedule"] == 4.0 and c["k_theta"] == 2.0 and c["v_cmd"] == 0.31
     assert "latency_s" not in c, "a non-finite number is left out, not sent"
-    assert s["x"] == 1.23457 and s["battery"] == 12.7 and s["sonar"][:3] == [0.5, None, 4.999]
+    assert s["x"] == 1.23457 and s["battery"] == 12.7 and s["sonar"][:3] == [0.5, None, 4.999] and s["seq"] == 7
     assert telemetry_sip(SimpleNamespace(t=5.0, pose=None, v=0.0, w=0.0)) is None, "a lost SIP has no summary"
 
 
@@ -61,6 +61,7 @@ def test_a_fix_verdict_travels_alone():
     (lambda b: b["control"].pop("v_cmd"), "telemetry message: body.control.v_cmd: missing"),
     (lambda b: b["control"].update(state="dancing"), "telemetry message: body.control.state: must be one of"),
     (lambda b: b["sip"].update(stalled=1), "telemetry message: body.sip.stalled: must be true or false"),
+    (lambda b: b["sip"].update(seq=-1), "telemetry message: body.sip.seq: must be an integer >= 0"),
     (lambda b: b["sip"]["sonar"].__setitem__(1, -0.2), "telemetry message: body.sip.sonar[1]: must be >= 0"),
     (lambda b: b["sip"].update(sonar=[0.1] * 40), "telemetry message: body.sip.sonar: must be a list of at most 32"),
     (lambda b: b.update(fix={"x": 1.0, "y": 2.0}), "telemetry message: body.fix.t_image: missing"),

@@ -105,7 +105,7 @@ class LiveView:
                 self._send("/scene", "foxglove.SceneUpdate", t, scene_update(
                     [robot_entity(t, robot, self._robot_index(robot), *desired, "desired")]))
         if p is not None:
-            self._send(f"/{robot}/sip", "rhlf.Sip", t, {"t": t, "left_wheel": 0.0, "right_wheel": 0.0,
+            self._send(f"/{robot}/sip", "rhlf.Sip", t, {"t": t, "seq": None, "left_wheel": 0.0, "right_wheel": 0.0,
                                                         "battery": 0.0, **p})
         if f is not None:
             self._send(f"/{robot}/fix", "rhlf.Fix", t, {"t": t, "theta": None, "camera": "", **f})

@@ -59,7 +59,7 @@ SCHEMAS: dict[str, dict] = {
                                           "message": _STR, "name": _STR, "file": _STR,
                                           "line": {"type": "integer", "minimum": 0}}),
     "rhlf.Sip": _obj("rhlf.Sip", {
-        "t": _NUM, "t_robot": _NUM, "x": _NUM, "y": _NUM, "theta": _NUM, "v": _NUM, "w": _NUM,
+        "t": _NUM, "seq": {"type": ["integer", "null"], "minimum": 0}, "t_robot": _NUM, "x": _NUM, "y": _NUM, "theta": _NUM, "v": _NUM, "w": _NUM,
         "left_wheel": _NUM, "right_wheel": _NUM, "battery": _NUM, "stalled": {"type": "boolean"},
         "motors_enabled": {"type": "boolean"}, "estop": {"type": "boolean"},
         "sonar": {"type": "array", "items": _NUM_OR_NULL}}),

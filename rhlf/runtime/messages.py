@@ -344,6 +344,8 @@ def _check_telemetry(b: Mapping, where: str) -> None:
     if b.get("sip") is not None:
         at = join(where, "sip")
         p = _object(b, "sip", where)
+        if p.get("seq") is not None:
+            fields.integer(p["seq"], join(at, "seq"), lo=0)
         for k in SIP_NUMBERS:
             _num(p, k, at, required=k not in ("left_wheel", "right_wheel", "battery"))
         for k in SIP_FLAGS:
@@ -546,13 +548,16 @@ def control_fields(role: str, state: str, reason: str, v: float, w: float, v_cmd
 
 def sip_fields(sip, digits: int | None = None) -> dict | None:
     """A decoded SIP's fields, as the recording's ``/NAME/sip`` and a telemetry message's ``sip`` carry them:
-    its time on the robot's link clock (``t_robot``, s), odometry pose (m, rad), v (m/s), w (rad/s), wheel speeds
-    (m/s), battery (V), flags and sonar ranges (m, None where unknown); None for a lost SIP (no pose)."""
+    its number (``seq``, the client's count of SIPs: SIPs read from the link together share their time, not their
+    number), its time on the robot's link clock (``t_robot``, s), odometry pose (m, rad), v (m/s), w (rad/s), wheel
+    speeds (m/s), battery (V), flags and sonar ranges (m, None where unknown); None for a lost SIP (no pose)."""
     if getattr(sip, "pose", None) is None:
         return None
     x, y, th = sip.pose
-    p: dict[str, Any] = {"t_robot": _number(sip.t, digits), "x": _number(x, digits), "y": _number(y, digits),
-                         "theta": _number(th, digits), "v": _number(sip.v, digits), "w": _number(sip.w, digits)}
+    seq = getattr(sip, "sip_count", None)
+    p: dict[str, Any] = {"seq": None if seq is None else int(seq), "t_robot": _number(sip.t, digits),
+                         "x": _number(x, digits), "y": _number(y, digits), "theta": _number(th, digits),
+                         "v": _number(sip.v, digits), "w": _number(sip.w, digits)}
     p.update((k, _number(getattr(sip, k, None), digits)) for k in ("left_wheel", "right_wheel", "battery"))
     p.update((k, bool(getattr(sip, k, False))) for k in SIP_FLAGS)
     p["sonar"] = [_number(r, digits) for r in list(getattr(sip, "sonar", ()) or ())[:MAX_SONARS]]
