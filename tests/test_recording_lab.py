@@ -49,15 +49,19 @@ class Lab(LabProcesses):
 
 
 class LabClient(FoxgloveClient):
-    """Also counts the ``/R2/control`` messages with tracking errors (numbers)."""
+    """Also counts the ``/R2/control`` messages with tracking errors (numbers) and keeps the ids of the entities
+    ``/scene`` drew."""
 
     def __init__(self, url: str) -> None:
         self.tracking = 0
+        self.scene: set[str] = set()
         super().__init__(url)
 
     def on_message(self, topic: str, message: dict) -> None:
         if topic == "/R2/control" and all(isinstance(message.get(k), float) for k in ("e_x", "e_y", "e_theta", "k_x")):
             self.tracking += 1
+        if topic == "/scene":
+            self.scene.update(e["id"] for e in message["entities"])
 
 
 @pytest.fixture(scope="module")
@@ -75,9 +79,11 @@ def lab_run(tmp_path_factory):
         assert viewer.poll() is None, lab.text(viewer)
         port = int(re.search(r"live on ws://127\.0\.0\.1:(\d+)", lab.text(viewer)).group(1))
         client = LabClient(f"ws://127.0.0.1:{port}")
-        lab.wait(lambda: (TELEMETRY <= set(client.received) and client.tracking >= 5)
-                 or any(a.poll() is not None for a in agents), 90, "the agents' telemetry received")
+        lab.wait(lambda: (TELEMETRY <= set(client.received) and client.tracking >= 5
+                          and "R2/desired" in client.scene) or any(a.poll() is not None for a in agents), 90,
+                 "the agents' telemetry received")
         lab.live_client = {"schemas": dict(client.schemas), "last": dict(client.last), "tracking": client.tracking,
+                           "scene": set(client.scene),
                            "running": all(a.poll() is None for a in agents)}
         lab.wait(lambda: LIVE <= set(client.received) or any(a.poll() is not None for a in agents), 90,
                  "every live channel received")
@@ -111,6 +117,7 @@ def test_rhlf_view_serves_the_agents_telemetry_as_the_recordings_channels(lab_ru
     lab, *_ = lab_run
     got = lab.live_client
     assert got["running"] and got["tracking"] >= 5, "no /R2/control with tracking errors while the run went on"
+    assert {"R1/body", "R2/body", "R2/desired"} <= got["scene"], "the floor view: bodies and the desired posture"
     from rhlf.recording.schemas import SCHEMAS
     jsonschema = pytest.importorskip("jsonschema")
     for topic, schema in (("/R2/control", "rhlf.Control"), ("/R2/sip", "rhlf.Sip"), ("/R1/control", "rhlf.Control")):
