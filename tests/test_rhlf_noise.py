@@ -46,7 +46,7 @@ def noisy(pose, rng, sigma=SIGMA):
 def test_pose_filter_follows_a_moving_robot_and_cuts_the_noise():
     rng = np.random.default_rng(4)
     f = PoseFilter()
-    true, errs_raw, errs = Pose(0.0, 0.0, 0.3), [], []
+    true, errs_raw, errs, heading_raw, heading = Pose(0.0, 0.0, 0.3), [], [], [], []
     for k in range(400):
         v, w = 0.5, 0.4 * math.sin(0.05 * k)
         if k:
@@ -56,7 +56,11 @@ def test_pose_filter_follows_a_moving_robot_and_cuts_the_noise():
         if k > 50:
             errs_raw.append(math.hypot(meas.x - true.x, meas.y - true.y))
             errs.append(math.hypot(est.x - true.x, est.y - true.y))
-    assert np.sqrt(np.mean(np.square(errs))) < 0.5 * np.sqrt(np.mean(np.square(errs_raw)))
+            heading_raw.append(meas.theta - true.theta)
+            heading.append(est.theta - true.theta)
+    assert np.sqrt(np.mean(np.square(errs))) < 0.3 * np.sqrt(np.mean(np.square(errs_raw)))
+    # the heading most: 1 m away in a leader-frame SBOS relation its noise is a desired posture's position noise
+    assert np.sqrt(np.mean(np.square(heading))) < 0.2 * np.sqrt(np.mean(np.square(heading_raw)))
     assert abs(np.mean(errs)) < 0.01            # no lag while it drives and turns
 
 

@@ -6,8 +6,9 @@ it predicts the last filtered pose along the exact arc of those velocities (so a
 lagged) and corrects it with the new estimate, weighted by the estimate's covariance against the prediction's.
 The prediction's uncertainty grows per period by the velocity uncertainty ``velocity_std`` (σ_v m/s,
 σ_ω rad/s) times the period. With the velocities known to that accuracy, the filtered pose's noise is a
-fraction of the estimate's (about 0.3× for 1 cm / 1.5° estimates at 0.1 s periods and the defaults), and the
-desired posture computed from the filtered leaders, with its analytic derivative, inherits it.
+fraction of the estimate's (about 0.2× in position and 0.15× in heading for 1 cm / 1.5° estimates at 0.1 s
+periods and the defaults), and the desired posture computed from the filtered leaders, with its analytic
+derivative, inherits it.
 
 An estimate without covariance is taken as it is (and restarts the filter); so is one after a gap longer than
 ``max_gap_s`` or from the past.
@@ -22,8 +23,11 @@ import numpy as np
 from rhlf.control.geometry import Pose, wrap_angle
 from rhlf.control.law import arc_step
 
-#: Default uncertainty of a robot's reported velocities over one period (σ_v m/s, σ_ω rad/s).
-VELOCITY_STD = (0.02, 0.05)
+#: Default uncertainty of a robot's reported velocities over one period (σ_v m/s, σ_ω rad/s): a SIP's wheel speeds
+#: resolve 1 mm/s, so 1 cm/s and 0.01 rad/s leave room for slip. (0.02 m/s and 0.05 rad/s smoothed the heading
+#: less, and a leader-frame SBOS follower 1 m away then chased its leader's heading noise: steady RMS ‖e‖ 0.0088
+#: against 0.0074 on `switch` R2 under 1 cm / 1.5° estimates.)
+VELOCITY_STD = (0.01, 0.01)
 #: Longest time between two estimates (s) over which the filter predicts; longer gaps restart it.
 MAX_GAP_S = 1.0
 
