@@ -36,9 +36,10 @@ DRIVING_SIPS = _frames("ENABLE") + _frames("ENCODER") + _frames("STOP")  # in th
 class RecordedSimulator(threading.Thread):
     """One robot's TCP port, answering with AMRISim's recorded frames: the SYNC replies in turn, after OPEN a SIP
     every 100 ms (idle ones until a non-zero VEL, then the recorded drive, its last SIP repeated), CONFIG on request;
-    CLOSE ends the connection. ``restart()`` drops the client as a simulator that restarts does."""
+    CLOSE ends the connection. ``restart()`` drops the client as a simulator that restarts does. With ``pairs``
+    its SIPs come two at a time, in one write every 200 ms, as a link that stalled and caught up delivers them."""
 
-    def __init__(self) -> None:
+    def __init__(self, pairs: bool = False) -> None:
         super().__init__(daemon=True, name="recorded-amrisim")
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.url = f"socket://127.0.0.1:{self.listener.getsockname()[1]}"
@@ -46,6 +47,7 @@ class RecordedSimulator(threading.Thread):
         self.connections = 0
         self._conn: socket.socket | None = None
         self._done = threading.Event()
+        self.pairs = pairs
 
     def run(self) -> None:
         self.listener.settimeout(0.05)
@@ -68,9 +70,10 @@ class RecordedSimulator(threading.Thread):
         try:
             while not self._done.is_set():
                 if streaming and time.monotonic() >= next_sip:
-                    conn.sendall(IDLE_SIP if driving is None else DRIVING_SIPS[min(driving, len(DRIVING_SIPS) - 1)])
+                    sip = IDLE_SIP if driving is None else DRIVING_SIPS[min(driving, len(DRIVING_SIPS) - 1)]
+                    conn.sendall(sip * 2 if self.pairs else sip)
                     driving = None if driving is None else driving + 1
-                    next_sip += 0.1
+                    next_sip += 0.2 if self.pairs else 0.1
                 try:
                     data = conn.recv(4096)
                 except socket.timeout:
@@ -149,3 +152,24 @@ def test_the_client_drives_the_recorded_simulator_and_reconnects_after_it_restar
         assert robot.link_state is LinkState.CLOSED
     finally:
         sim.close()
+
+
+def test_sips_read_together_keep_a_cycle_apart_in_time():
+    """Two SIPs that arrive in one read (a link that caught up) are stamped a SIP cycle apart, the newer at the
+    read: stamped alike, the older one's pose would stand for the newer and the newer's odometry be dropped."""
+    sim = RecordedSimulator(pairs=True)
+    sim.start()
+    heard: list = []
+    try:
+        with Robot.connect(sim.url, handle_signals=False) as robot:
+            robot.add_listener(heard.append)
+            assert wait_until(lambda: len(heard) >= 12, 10)
+            cycle = robot.sip_cycle_s
+    finally:
+        sim.close()
+    assert cycle == 0.1  # AMRISim's CONFIG
+    gaps = [b.t - a.t for a, b in zip(heard, heard[1:])]
+    assert all(g > 0.05 for g in gaps), gaps  # no two SIPs share a time stamp
+    together = [i for i, g in enumerate(gaps) if abs(g - cycle) < 1e-6
+                and abs(heard[i + 1].read_monotonic - heard[i].read_monotonic - cycle) < 1e-6]
+    assert together  # the pairs were read together, and placed a cycle apart

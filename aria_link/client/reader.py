@@ -5,8 +5,8 @@ import threading
 
 from ..link import Link, LinkError
 from ..protocol import (
-    CONFIG_TYPE, RESET_TYPES, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket, MotorSip, Packet,
-    PacketParser, decode,
+    CONFIG_TYPE, RESET_TYPES, SIP_MOVING, SIP_STOPPED, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket,
+    MotorSip, Packet, PacketParser, decode,
 )
 from .commands import Limits
 from .core import RobotCore, log
@@ -36,15 +36,37 @@ class ReaderMixin(RobotCore):
                 if data:
                     # a chunk read is processed whole, even if the link was declared lost meanwhile:
                     # the capture has it before the untrack marker, so a replay takes it in too
-                    for packet in parser.feed(data, now=t):
-                        self._on_packet(packet, t, session, link)
+                    packets = parser.feed(data, now=t)
+                    ages = self._sip_ages(packets)
+                    for packet, age in zip(packets, ages):
+                        self._on_packet(packet, t, session, link, age)
                     self._counters.add("bytes_handled", len(data))
         finally:
             self._end_session(session, parser)
 
-    def _on_packet(self, packet: Packet, t: float, session: int, link: Link) -> None:
+    def _sip_ages(self, packets: list[Packet]) -> list[float]:
+        """How long (s) before the read each of one chunk's packets is taken to have arrived: a chunk holding n
+        SIPs (a reader that ran late, a link that stalled and caught up) gives its last SIP the read's time and
+        each earlier one a SIP cycle more, so that each SIP's odometry keeps its own time (stamped alike, every
+        SIP but the first would be a sample no newer than the one before, and lost to an estimator)."""
+        sips = [i for i, p in enumerate(packets) if p.type in (SIP_STOPPED, SIP_MOVING)]
+        ages = [0.0] * len(packets)
+        if len(sips) > 1:
+            cycle = self.sip_cycle_s
+            for rank, i in enumerate(reversed(sips)):
+                ages[i] = rank * cycle
+        return ages
+
+    @property
+    def sip_cycle_s(self) -> float:
+        """The robot's SIP period (s): its CONFIG's, else its profile's."""
+        config = self.config.sip_cycle_s if self.config is not None else 0.0
+        return config or self.profile.sip_cycle_s
+
+    def _on_packet(self, packet: Packet, t: float, session: int, link: Link, age_s: float = 0.0) -> None:
         """Every packet of a session (handshake and reader), read from ``link`` at ``t`` (s of the clock);
-        only tracked ones update the state."""
+        only tracked ones update the state. ``age_s``: how long before ``t`` the packet is taken to have
+        arrived (s; see :meth:`_sip_ages`)."""
         if session != self._tracking_session:
             return
         kind = packet.type
@@ -55,7 +77,7 @@ class ReaderMixin(RobotCore):
             log.debug("%s: malformed packet 0x%02X: %s", self.name, kind, exc)
             return
         if isinstance(record, MotorSip):
-            mono = link.last_read_monotonic
+            t, mono = t - age_s, link.last_read_monotonic - age_s
             with self._cond:
                 state = self._tracker.update_sip(record, t, mono)
                 self._state = state
