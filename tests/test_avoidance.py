@@ -72,6 +72,11 @@ def test_a_column_follower_does_not_brake_for_its_own_leader():
     # the leader stopped short: 0.1 m ahead is inside the stop distance, teammate or not
     close = avoid(0.3, 0.0, [(0.35, 0.0)], [(0.35 + 0.18, 0.0)], BODY, S)
     assert close.scale < 0.5 and not close.blocked       # held back by a teammate, not by the walls
+    # a teammate's body exactly the stop distance ahead by its broadcast position: its pose may be a few cm off
+    at_stop = [(0.25 + S.stop_distance(0.3) + S.teammate_radius_m, 0.0)]
+    held = avoid(0.3, 0.0, [], at_stop, BODY, S)
+    assert held.gap_m == pytest.approx(S.stop_distance(0.3) - S.teammate_pose_margin_m) and held.v < 0.3
+    assert S.stop_distance(held.v) == pytest.approx(held.gap_m)
 
 
 def test_a_robot_turning_hard_still_brakes_for_a_teammate_straight_ahead():

@@ -5,7 +5,8 @@ points in its own frame, and its teammates' broadcast positions in the same fram
 
 * Echoes within ``teammate_radius_m + teammate_tolerance_m`` of a teammate are the formation's business and
   ignored (a column follower does not brake for its own leader); only the stop distance below is kept to a
-  teammate's body (``teammate_radius_m`` about its broadcast position) in the robot's path.
+  teammate's body (``teammate_radius_m`` about its broadcast position, plus ``teammate_pose_margin_m`` for the
+  pose estimates' error) in the robot's path.
 * The **stop distance** at speed v is d(v) = v²/(2·a) + v·t_r + margin, a the robot's deceleration limit,
   t_r the reaction time (a control cycle and the sonar's age). Ahead of the robot (the points in its path, a
   corridor of its width plus ``side_margin_m``, straight and turned by half the heading change over a second:
@@ -46,6 +47,9 @@ class SafetySettings:
     """A teammate's body (m) around its broadcast position: the stop distance is kept to it too."""
     teammate_tolerance_m: float = 0.25
     """Echoes within the teammate's radius plus this (m; its pose's uncertainty) are the teammate's."""
+    teammate_pose_margin_m: float = 0.04
+    """The stop distance is kept to a teammate's body this much (m) larger than ``teammate_radius_m``: the error of
+    the two pose estimates it is placed by (a few cm with the camera), which sonar ranges to walls do not have."""
     teammate_keep_m: float = 0.15
     """A teammate's body closer than this (m) is steered away from, as an obstacle is."""
     teammate_side_margin_m: float = 0.0
@@ -209,7 +213,7 @@ def avoid(v: float, w: float, echoes: Sequence[tuple[float, float]], teammates: 
     r = body.radius_m
     stop = s.stop_distance(v)
     gap = gap_ahead(obstacles, r, v, w, s)
-    mate_gap = gap_to_discs(teammates, r, s.teammate_radius_m, v, w, s)
+    mate_gap = gap_to_discs(teammates, r, s.teammate_radius_m + s.teammate_pose_margin_m, v, w, s)
     scale = mate_scale = 1.0
     if abs(v) > 1e-9:
         if gap < math.inf:
