@@ -122,13 +122,61 @@ def test_300_ms_of_bus_jitter_gives_no_false_hold_in_5_minutes_and_silence_is_ca
             if w.heartbeat(_hb(arrivals[i][1], mono.t), holding=False) is None:
                 last = mono.t
             i += 1
-        if mono.t < 300.0 and w.timed_out():
+        if mono.t < 300.0 and w.lost() is not None:
             holds += 1
     assert holds == 0 and w.heartbeats > 2000
     mono.t = last + 0.49
-    assert not w.timed_out()
+    assert w.lost() is None
     mono.t = last + 0.51
-    assert w.timed_out(), "a server silent for longer than server_timeout_s is lost"
+    assert w.lost() == pytest.approx(0.51), "a server silent for longer than server_timeout_s is lost"
+
+
+def _watch_after_heartbeat():
+    mono = _Clock(10.0)
+    w = ServerWatch(0.5, 1.0, mono.now, mono.now)
+    assert w.heartbeat(_hb(1, 10.0), holding=False) is None
+    return w, mono
+
+
+def test_a_check_that_ran_late_waits_the_grace_for_a_pending_heartbeat_and_then_holds():
+    """The agent's check was starved for 0.3 s (due at 10.35 s, ran at 10.65 s): the heartbeat that came
+    meanwhile is still waiting for its callback. It is given the grace; a real silence is still held within
+    the timeout, the stall and the grace."""
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.65
+    assert w.lost(late_s=0.3) is None, "the stall explains the silence: no hold yet"
+    mono.t = 10.66
+    assert w.heartbeat(_hb(2, 10.2), holding=False) is None       # the pending callback runs
+    mono.t = 10.75
+    assert w.lost() is None, "the heartbeat arrived in the grace: no hold"
+    # the same stall when the server really went silent
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.65
+    assert w.lost(late_s=0.3) is None
+    mono.t = 10.70
+    assert w.lost() is None, "still in the grace"
+    mono.t = 10.75
+    assert w.lost() == pytest.approx(0.75), "no heartbeat in the grace: lost"
+    assert 0.75 <= 0.5 + 0.3 + w._silence.grace_s, "within the timeout, the stall and the grace"
+
+
+def test_a_check_on_time_a_long_stall_or_a_silence_older_than_the_stall_hold_at_once():
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.55
+    assert w.lost() == pytest.approx(0.55), "a check on time holds at once"
+    w, mono = _watch_after_heartbeat()
+    mono.t = 13.0
+    assert w.lost(late_s=2.9) == pytest.approx(3.0), "a process frozen longer than the timeout holds at once"
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.8
+    assert w.lost(late_s=0.1) == pytest.approx(0.8), "silent beyond the timeout before the stall began"
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.6
+    assert w.lost(late_s=0.2) is None
+    mono.t = 10.65
+    assert w.lost(late_s=0.2) is None, "a second late check in the grace does not extend it"
+    mono.t = 10.7
+    assert w.lost(late_s=0.2) is not None
 
 
 

@@ -331,7 +331,6 @@ class RobotAgent:
         t4 = self.robot.clock.now()
         if not self._authorised(msg):
             return
-        self._check_server()
         before = self.watch.epoch
         why = self.watch.heartbeat(msg, holding=self.core.stopped_reason is not None)
         if why is not None:
@@ -361,14 +360,27 @@ class RobotAgent:
         except MessageError as exc:  # pragma: no cover - the body is built here
             log.warning("%s: clock message not sent: %s", self.name, exc)
 
-    def _check_server(self) -> None:
-        """Hold when the server has gone silent (once per silence)."""
-        if self._server_hold or not self.watch.timed_out():
+    def _check_late(self) -> float:
+        """How late (s, monotonic) this cycle runs: once a cycle ended, the next is due within
+        ``missed_sip_after_s`` (the control thread's cycle on the prediction; ``dt`` in the lock-step), plus half
+        a period for timer wake-ups. 0 for the first cycle. Later means this process was starved (or frozen), so
+        messages that came meanwhile may still wait for their bus callbacks."""
+        if not self.cycles:
+            return 0.0
+        due = self.settings.missed_sip_after_s or self.settings.dt
+        return max(self.robot.timer.now() - self._cycle_done - due - 0.5 * self.settings.dt, 0.0)
+
+    def _check_server(self, late_s: float) -> None:
+        """Hold when the server has gone silent (once per silence); ``late_s``: this check's lateness (s)."""
+        if self._server_hold:
+            return
+        silent = self.watch.lost(late_s)
+        if silent is None:
             return
         self._server_hold = True
-        silent = self.watch.silent_for() or 0.0
+        stall = f"; this agent itself ran {late_s:.2f} s late" if late_s > 0 else ""
         self._pause(f"no heartbeat from the group server for {silent:.2f} s (server_timeout_s "
-                    f"{self.settings.server_timeout_s:g} s): holding until the server's resume", "holding")
+                    f"{self.settings.server_timeout_s:g} s{stall}): holding until the server's resume", "holding")
 
     def _pause(self, reason: str, state: str) -> None:
         """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here."""
@@ -538,7 +550,8 @@ class RobotAgent:
         """One control cycle on ``sip`` (a SIP's state or a prediction); ``t_read``: ``time.monotonic()`` (s) when
         the serial read returned the SIP's last byte, where the cycle's latency starts."""
         t = sip.t
-        self._check_server()
+        late_s = self._check_late()
+        self._check_server(late_s)
         self._check_battery(sip)
         t_team = t + self.clock_offset.offset_s
         if sip.pose is not None:

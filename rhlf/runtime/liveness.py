@@ -12,6 +12,12 @@ Rules (summarised in README's runtime section; the stop guarantees are in ``hard
   again is therefore refused, with the reason.
 * Silence is measured on the receiver's own monotonic clock from the arrival of the last accepted
   heartbeat, never from a remote time stamp.
+* A check that finds a silence longer than ``timeout_s`` declares the server lost at once, unless the check
+  itself ran late (:class:`SilenceCheck`): the receiving process was starved of CPU, and a heartbeat that
+  came meanwhile may still wait for its bus callback. Then, if the stall explains the silence (without it the
+  silence would be within the timeout) and lasted at most ``timeout_s``, the callbacks get ``grace_s``; a
+  heartbeat arriving in it ends the silence, otherwise the first check after it declares the loss. A longer
+  stall (a suspended process) declares it at once: the robot drove blind for longer than it may.
 * Clock offset, NTP-style: the agent's ``clock`` message leaves at t1 (its clock) and reaches the server at
   t2; a heartbeat leaving at t3 echoes (t1, t2) and reaches the agent at t4. Then
   offset = ((t2 - t1) + (t3 - t4)) / 2 (server minus agent) and delay = (t4 - t1) - (t3 - t2); the offset's
@@ -83,6 +89,34 @@ class ClockOffset:
         return b.offset_s if b is not None else 0.0
 
 
+#: Grace (s) a late check gives the pending bus callbacks before it declares a silence (one control period).
+GRACE_S = 0.1
+
+
+class SilenceCheck:
+    """Judges a silence (s since the last arrival, on the receiver's monotonic clock) against ``limit_s``, for
+    a periodic check that may itself have run late (see the module docstring); not thread-safe (one checker).
+
+    :param limit_s: the longest silence (s) that is not a loss.
+    :param grace_s: how long (s) a late check waits for pending callbacks before it declares the silence.
+    """
+
+    def __init__(self, limit_s: float, grace_s: float = GRACE_S) -> None:
+        self.limit_s = limit_s
+        self.grace_s = grace_s
+        self._grace_until: float | None = None
+
+    def over(self, silence_s: float, now: float, late_s: float) -> bool:
+        """True when the silence counts, for a check at ``now`` (s, monotonic) that ran ``late_s`` (s) after it
+        was due (0: on time)."""
+        if silence_s <= self.limit_s + 1e-9:
+            self._grace_until = None
+            return False
+        if self._grace_until is None and 0.0 < late_s <= self.limit_s and silence_s - late_s <= self.limit_s:
+            self._grace_until = now + self.grace_s
+        return self._grace_until is None or now >= self._grace_until - 1e-9
+
+
 class ServerWatch:
     """One agent's view of the group server's heartbeats and commands (see the module docstring).
 
@@ -90,11 +124,13 @@ class ServerWatch:
     :param window_s: how far (s) a new epoch's heartbeat or a command's stamp may be from team time.
     :param mono: the agent's monotonic clock (s) for arrival times.
     :param team_now: team time (s) at this agent: its shared clock corrected by the measured offset.
+    :param grace_s: how long (s) a check that ran late waits for pending heartbeats (:class:`SilenceCheck`).
     """
 
     def __init__(self, timeout_s: float, window_s: float, mono: Callable[[], float],
-                 team_now: Callable[[], float]) -> None:
+                 team_now: Callable[[], float], grace_s: float = GRACE_S) -> None:
         self.timeout_s = timeout_s
+        self._silence = SilenceCheck(timeout_s, grace_s)
         self.window_s = window_s
         self.mono = mono
         self.team_now = team_now
@@ -162,10 +198,11 @@ class ServerWatch:
             arrival = self._arrival
         return None if arrival is None else self.mono() - arrival
 
-    def timed_out(self) -> bool:
-        """True when a server was heard and has then been silent for longer than ``timeout_s``."""
+    def lost(self, late_s: float = 0.0) -> float | None:
+        """The silence (s) when a server was heard and counts as lost at this check, else None; ``late_s``: how
+        late (s, monotonic) the check itself ran (0: on time; see :class:`SilenceCheck`)."""
         s = self.silent_for()
-        return s is not None and s > self.timeout_s
+        return s if s is not None and self._silence.over(s, self.mono(), late_s) else None
 
 
-__all__ = ["ClockOffset", "OffsetSample", "ServerWatch"]
+__all__ = ["ClockOffset", "GRACE_S", "OffsetSample", "ServerWatch", "SilenceCheck"]
