@@ -46,6 +46,28 @@ def test_team_view_staleness_and_down_states():
     assert view.problem(["R1"], 1.6) is None
 
 
+
+def test_a_late_cycle_gives_a_pending_posture_the_grace_a_cycle_on_time_calls_it_stale():
+    """Staleness on the reader's arrival clock: a follower's cycle starved for 0.3 s does not call its leader's
+    posture stale while the posture that came meanwhile waits for its callback; on time, or after the grace, it
+    does."""
+    mono = [10.0]
+    view = TeamView(stale_after_s=0.5, mono=lambda: mono[0])
+    view.on_posture(_posture("R1", 1.0))
+    mono[0] = 10.6
+    assert "is 0.60 s old" in view.problem(["R1"], 1.6), "a cycle on time"
+    view.on_posture(_posture("R1", 1.6, seq=2))
+    mono[0] = 11.25
+    assert view.problem(["R1"], 2.3, late_s=0.3) is None, "the stall explains the age: grace"
+    mono[0] = 11.27
+    view.on_posture(_posture("R1", 2.2, seq=3))            # the pending callback runs
+    mono[0] = 11.35
+    assert view.problem(["R1"], 2.4) is None
+    mono[0] = 11.95
+    assert view.problem(["R1"], 3.0, late_s=0.3) is None
+    mono[0] = 12.05
+    assert "is 0.78 s old" in view.problem(["R1"], 3.1), "nothing came in the grace: stale"
+
 def test_team_view_ignores_old_and_duplicate_postures_and_extrapolates():
     view = TeamView(stale_after_s=0.5)
     view.on_posture(_posture("R1", 2.0, x=1.0, v=0.2, seq=5))

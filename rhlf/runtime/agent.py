@@ -571,7 +571,7 @@ class RobotAgent:
                 self.team.wait_fresh(leaders, t_team, self.settings.lockstep_wait_s,
                                      on_time_s=1.5 * self.settings.dt)
             state = RobotState(own, sip.v, sip.w, est.cov) if own is not None else None   # weighed by its covariance
-            d = self.core.decide(t_team, state, sip.v, sip.w, self.team)
+            d = self.core.decide(t_team, state, sip.v, sip.w, self.team, late_s)
             if d.latch:        # a leader's data went missing: held, the schedule paused, until a resume
                 self._pause(d.reason, "holding")
         else:

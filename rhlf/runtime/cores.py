@@ -115,9 +115,10 @@ class FollowerCore:
         return self.schedule.relation_at(self.name, max(t_sched, 0.0)).new.leaders
 
     def decide(self, t: float, own: Pose | RobotState | None, v_meas: float, w_meas: float,
-               team: TeamView) -> Decision:
+               team: TeamView, late_s: float = 0.0) -> Decision:
         """The command for the cycle at team time t (s), given the own pose estimate (None: not initialised;
-        a state with the estimate's covariance and the measured velocities lets the controller weigh it)."""
+        a state with the estimate's covariance and the measured velocities lets the controller weigh it);
+        ``late_s``: how late (s) this cycle ran, for the leaders' staleness (:meth:`TeamView.problem`)."""
         if self.stopped_reason is not None:
             if self._data_hold and self.t0 is not None and team.problem(self.leaders_at(t - self.t0), t) is None:
                 return self._hold(self.stopped_state, f"{self.stopped_reason} (the leaders' postures are back)")
@@ -128,7 +129,7 @@ class FollowerCore:
             return self._hold("waiting", "own pose not initialised (no camera fix yet)")
         ts = t - self.t0
         leaders = self.leaders_at(ts)
-        problem = team.problem(leaders, t)
+        problem = team.problem(leaders, t, late_s)
         if problem is not None:
             if self._problem_since is None:
                 self._problem_since = t

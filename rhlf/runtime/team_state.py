@@ -3,7 +3,8 @@
 :class:`TeamView` is fed by the bus callbacks (posture and status messages, already validated and authorised)
 and read by the control loop. A posture is *fresh* when it arrived at most ``stale_after_s`` ago on the
 reader's own monotonic clock (``mono``; without one, when its estimate time is at most that much older than
-the reader's time); a robot whose agent says ``stopped``, ``link_lost`` or ``exited`` is *down* whatever the
+the reader's time), judged by :class:`~rhlf.runtime.liveness.SilenceCheck` (a check that itself ran late gives
+the pending bus callbacks a grace before it calls a posture stale); a robot whose agent says ``stopped``, ``link_lost`` or ``exited`` is *down* whatever the
 age of its last posture. Postures are extrapolated to the reader's time along the robot's reported (v, ω) arc,
 so a follower sees its leader "now" rather than when the leader's SIP arrived.
 """
@@ -19,6 +20,7 @@ from rhlf.formation.desired import RobotState
 from rhlf.control.geometry import Pose
 from rhlf.formation.plan import Plan
 
+from .liveness import SilenceCheck
 from .messages import Message
 
 #: Agent states in which a robot does not move and will not until told (its followers must stop).
@@ -58,6 +60,7 @@ class TeamView:
         self._postures: dict[str, PostureRecord] = {}
         self._states: dict[str, tuple[str, str]] = {}
         self._plans: dict[str, Plan] = {}
+        self._stale: dict[str, SilenceCheck] = {}
         self._lock = threading.Condition()
 
     def on_posture(self, msg: Message) -> None:
@@ -115,8 +118,9 @@ class TeamView:
         with self._lock:
             return self._states.get(robot)
 
-    def problem(self, robots: Iterable[str], t: float) -> str | None:
-        """Why the robots' data cannot be used at time t (s): missing, stale or down; None if all is well."""
+    def problem(self, robots: Iterable[str], t: float, late_s: float = 0.0) -> str | None:
+        """Why the robots' data cannot be used at time t (s): missing, stale or down; None if all is well.
+        ``late_s``: how late (s) the checking cycle itself ran (:class:`~rhlf.runtime.liveness.SilenceCheck`)."""
         now = self.mono() if self.mono is not None else None
         with self._lock:
             for r in robots:
@@ -127,7 +131,8 @@ class TeamView:
                 if p is None:
                     return f"no posture of leader {r} yet"
                 age = now - p.arrival if now is not None and p.arrival is not None else t - p.t_pose
-                if age > self.stale_after_s + 1e-9:
+                stale = self._stale.setdefault(r, SilenceCheck(self.stale_after_s))
+                if stale.over(age, now if now is not None else t, late_s):
                     return f"posture of leader {r} is {age:.2f} s old (limit {self.stale_after_s:g} s)"
         return None
 
