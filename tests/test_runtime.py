@@ -171,6 +171,27 @@ class _Clock:
         return self.t
 
 
+
+def test_the_server_refuses_a_resume_while_an_agent_reports_its_link_lost():
+    """An agent whose link to its robot is down ignores a resume; the server says so instead of sending one
+    that would leave that robot behind."""
+    hub = InProcessHub()
+    server = GroupServer("server", InProcessBus(hub), STOP.schedule, _Clock().now, preflight=False)
+    robot_bus, spy = InProcessBus(hub), InProcessBus(hub)
+    got = []
+    spy.subscribe("command", got.append)
+
+    def status(state, reason, seq):
+        robot_bus.publish(Message("status", "R2", seq, 0.0, {"robot": "R2", "state": state, "reason": reason}))
+
+    status("link_lost", "link lost: no SIP for 2.10 s", 1)
+    (why,) = server.resume()
+    assert why.startswith("R2: its agent's link to the robot is down (link lost: no SIP for 2.10 s)")
+    assert not [m for m in got if m.body["action"] == "resume"], "no resume sent"
+    status("stopped", "link back after a loss; waiting for a resume command", 2)
+    assert server.resume() == []
+    assert [m.body["action"] for m in got] == ["resume"]
+
 def test_group_server_start_lost_and_group_stop():
     hub = InProcessHub()
     clock = _Clock()

@@ -128,7 +128,7 @@ def test_300_ms_of_bus_jitter_gives_no_false_hold_in_5_minutes_and_silence_is_ca
     mono.t = last + 0.49
     assert w.lost() is None
     mono.t = last + 0.51
-    assert w.lost() == pytest.approx(0.51), "a server silent for longer than server_timeout_s is lost"
+    assert "no heartbeat from the group server for 0.51 s" in w.lost(), "silent for longer than the timeout"
 
 
 def _watch_after_heartbeat():
@@ -156,20 +156,21 @@ def test_a_check_that_ran_late_waits_the_grace_for_a_pending_heartbeat_and_then_
     mono.t = 10.70
     assert w.lost() is None, "still in the grace"
     mono.t = 10.75
-    assert w.lost() == pytest.approx(0.75), "no heartbeat in the grace: lost"
-    assert 0.75 <= 0.5 + 0.3 + w._silence.grace_s, "within the timeout, the stall and the grace"
+    assert "for 0.75 s (server_timeout_s 0.5 s)" in w.lost(), "no heartbeat in the grace: lost"
 
 
 def test_a_check_on_time_a_long_stall_or_a_silence_older_than_the_stall_hold_at_once():
     w, mono = _watch_after_heartbeat()
     mono.t = 10.55
-    assert w.lost() == pytest.approx(0.55), "a check on time holds at once"
+    assert "for 0.55 s" in w.lost(), "a check on time holds at once"
     w, mono = _watch_after_heartbeat()
     mono.t = 13.0
-    assert w.lost(late_s=2.9) == pytest.approx(3.0), "a process frozen longer than the timeout holds at once"
+    assert "ran 2.90 s late" in w.lost(late_s=2.9), "a process frozen longer than the timeout holds at once"
+    assert w.heartbeat(_hb(2, 10.1), holding=False) is None, "an old heartbeat, queued while it was frozen"
+    assert "ran 2.90 s late" in w.lost(late_s=2.9), "the queued heartbeats do not excuse the stall"
     w, mono = _watch_after_heartbeat()
     mono.t = 10.8
-    assert w.lost(late_s=0.1) == pytest.approx(0.8), "silent beyond the timeout before the stall began"
+    assert "for 0.80 s" in w.lost(late_s=0.1), "silent beyond the timeout before the stall began"
     w, mono = _watch_after_heartbeat()
     mono.t = 10.6
     assert w.lost(late_s=0.2) is None
@@ -177,7 +178,6 @@ def test_a_check_on_time_a_long_stall_or_a_silence_older_than_the_stall_hold_at_
     assert w.lost(late_s=0.2) is None, "a second late check in the grace does not extend it"
     mono.t = 10.7
     assert w.lost(late_s=0.2) is not None
-
 
 
 @pytest.mark.parametrize("step_s", [0.1, 0.025])

@@ -371,16 +371,15 @@ class RobotAgent:
         return max(self.robot.timer.now() - self._cycle_done - due - 0.5 * self.settings.dt, 0.0)
 
     def _check_server(self, late_s: float) -> None:
-        """Hold when the server has gone silent (once per silence); ``late_s``: this check's lateness (s)."""
+        """Hold when the server has gone silent, or this agent was out of touch (once per loss); ``late_s``: this
+        check's lateness (s), counted only once the run started (before it nothing moves)."""
         if self._server_hold:
             return
-        silent = self.watch.lost(late_s)
-        if silent is None:
+        why = self.watch.lost(late_s if self.core.t0 is not None else 0.0)
+        if why is None:
             return
         self._server_hold = True
-        stall = f"; this agent itself ran {late_s:.2f} s late" if late_s > 0 else ""
-        self._pause(f"no heartbeat from the group server for {silent:.2f} s (server_timeout_s "
-                    f"{self.settings.server_timeout_s:g} s{stall}): holding until the server's resume", "holding")
+        self._pause(f"{why}: holding until the server's resume", "holding")
 
     def _pause(self, reason: str, state: str) -> None:
         """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here."""
@@ -401,6 +400,8 @@ class RobotAgent:
 
     def _resume(self, msg: Message) -> None:
         if self._link_was_lost and self.robot.link_state is not LinkState.CONNECTED:
+            self._refuse("resume", [f"{self.name} on {self.settings.machine}: the link to the robot is not back yet "
+                                    f"({self.robot.link_state.value}): resume again once its agent reports it back"])
             return
         problems = self.preflight_problems()
         if problems:

@@ -16,8 +16,10 @@ Rules (summarised in README's runtime section; the stop guarantees are in ``hard
   itself ran late (:class:`SilenceCheck`): the receiving process was starved of CPU, and a heartbeat that
   came meanwhile may still wait for its bus callback. Then, if the stall explains the silence (without it the
   silence would be within the timeout) and lasted at most ``timeout_s``, the callbacks get ``grace_s``; a
-  heartbeat arriving in it ends the silence, otherwise the first check after it declares the loss. A longer
-  stall (a suspended process) declares it at once: the robot drove blind for longer than it may.
+  heartbeat arriving in it ends the silence, otherwise the first check after it declares the loss. A check
+  more than ``timeout_s`` late (a suspended process) declares the loss at once, whatever the silence (the
+  heartbeats it reads then are old ones, queued while it was stopped): the robot drove blind for longer than
+  it may.
 * Clock offset, NTP-style: the agent's ``clock`` message leaves at t1 (its clock) and reaches the server at
   t2; a heartbeat leaving at t3 echoes (t1, t2) and reaches the agent at t4. Then
   offset = ((t2 - t1) + (t3 - t4)) / 2 (server minus agent) and delay = (t4 - t1) - (t3 - t2); the offset's
@@ -198,11 +200,21 @@ class ServerWatch:
             arrival = self._arrival
         return None if arrival is None else self.mono() - arrival
 
-    def lost(self, late_s: float = 0.0) -> float | None:
-        """The silence (s) when a server was heard and counts as lost at this check, else None; ``late_s``: how
-        late (s, monotonic) the check itself ran (0: on time; see :class:`SilenceCheck`)."""
+    def lost(self, late_s: float = 0.0) -> str | None:
+        """Why the server counts as lost at this check (it was heard, then silent), else None; ``late_s``: how
+        late (s, monotonic) the check itself ran (0: on time). A silence is judged by :class:`SilenceCheck`; a
+        check more than ``timeout_s`` late is a loss whatever the silence: this agent itself was out of touch
+        (suspended, or starved) for longer than it may be, and the heartbeats it now reads are old news."""
         s = self.silent_for()
-        return s if s is not None and self._silence.over(s, self.mono(), late_s) else None
+        if s is None:
+            return None
+        limit = f"server_timeout_s {self.timeout_s:g} s"
+        if late_s > self.timeout_s:
+            return f"this agent ran {late_s:.2f} s late, suspended or starved of CPU ({limit})"
+        if not self._silence.over(s, self.mono(), late_s):
+            return None
+        return f"no heartbeat from the group server for {s:.2f} s ({limit}" + (
+            f"; this agent ran {late_s:.2f} s late)" if late_s > 0 else ")")
 
 
 __all__ = ["ClockOffset", "GRACE_S", "OffsetSample", "ServerWatch", "SilenceCheck"]

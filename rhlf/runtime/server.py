@@ -283,9 +283,13 @@ class GroupServer:
 
     def resume(self) -> list[str]:
         """Resume every robot (the operator's ``resume``): the schedule's origin moves so that schedule time
-        continues from where the team paused. Refused while :meth:`preflight_problems` finds any; returns
-        them (empty when the resume was sent)."""
-        problems = self.preflight_problems()
+        continues from where the team paused. Refused while :meth:`preflight_problems` finds any, or a robot's
+        agent reports its link lost (it would ignore the resume); returns the reasons (empty when the resume
+        was sent)."""
+        with self._lock:
+            links = [f"{r}: its agent's link to the robot is down ({why}): resume once the agent reports it back"
+                     for r, (st, why) in sorted(self.states.items()) if st == "link_lost"]
+        problems = links + self.preflight_problems()
         if problems:
             for p in problems:
                 log.warning("server: resume refused: %s", p)
