@@ -192,6 +192,41 @@ def test_the_server_refuses_a_resume_while_an_agent_reports_its_link_lost():
     assert server.resume() == []
     assert [m.body["action"] for m in got] == ["resume"]
 
+
+def test_a_lost_leader_does_not_hide_the_teams_pause_and_a_joining_agent_is_told_it():
+    """The group leader's agent dies while its last status said ``running``: the team's pause point is its
+    followers' (not "the leader drives on"), and the repeated start tells it to a restarted agent, so that
+    its rejoin time does not become the team's pause point."""
+    hub, clock = InProcessHub(), _Clock()
+    server = GroupServer("server", InProcessBus(hub), STOP.schedule, clock.now, lost_after_s=1.0, preflight=False)
+    robot_bus, spy = InProcessBus(hub), InProcessBus(hub)
+    starts = []
+    spy.subscribe("command", lambda m: starts.append(m.body) if m.body["action"] == "start" else None)
+
+    def status(robot, seq, state, **extra):
+        robot_bus.publish(Message("status", robot, seq, clock.t, {"robot": robot, "state": state, "reason": "",
+                                                                   **extra}))
+
+    robot_bus.publish(_posture("R1", 0.0))
+    robot_bus.publish(_posture("R2", 0.0))
+    server.step()
+    clock.t = 0.1
+    server.step()                                           # the start (schedule time 0 at 0.1 s)
+    status("R1", 1, "running")
+    for k in range(2, 40):                                  # R1's agent dies at 0.1 s; R2 holds at 2.1 s
+        clock.t = 0.1 * k
+        robot_bus.publish(_posture("R2", clock.t, state="holding" if k > 21 else "running", seq=k))
+        if k == 22:
+            status("R2", 2, "holding", paused_at=2.1)
+        server.step()
+    assert "R1" in server.lost and server.group_stopped is not None
+    assert server.paused_at() == pytest.approx(2.1), "the followers' pause, not the dead leader's 'running'"
+    assert starts[-1]["paused_at"] == pytest.approx(2.1), "a restarted agent learns where the team paused"
+    status("R1", 3, "holding", paused_at=starts[-1]["paused_at"])   # the restarted leader agent, held
+    clock.t = 30.0
+    assert server.resume() == []
+    assert server.t0 == pytest.approx(30.0 - 2.1), "the schedule continues from the team's pause point"
+
 def test_group_server_start_lost_and_group_stop():
     hub = InProcessHub()
     clock = _Clock()

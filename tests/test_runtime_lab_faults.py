@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -94,6 +95,36 @@ def test_an_agent_restarted_while_the_team_runs_holds_until_a_resume(lab):
     lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")
 
 
+
+def test_a_restarted_leader_agent_holds_at_the_teams_pause_point_and_the_resume_continues_there(lab):
+    server = lab.start("server")
+    lab.start("agent", "R1")
+    lab.start("agent", "R2")
+    lab.wait(lambda: lab.speeds()["R2"] > 0.05, 90.0, "the follower driving in formation")
+    lab.procs[1].send_signal(signal.SIGKILL)
+    lab.wait(lambda: "stopping the group: group leader R1 lost" in _text(server), 30.0, "the server stopping the team")
+    lab.wait(lambda: _paused_at(lab.procs[2], "R2") is not None, 30.0, "the follower saying where it paused")
+    team_pause = _paused_at(lab.procs[2], "R2")
+    again = lab.start("agent", "R1")
+    lab.wait(lambda: "joined a team already running" in _text(again), 60.0, "the restarted leader agent holding")
+    joined = float(re.search(r"joined a team already running at schedule time ([\d.]+) s", _text(again)).group(1))
+    assert joined > team_pause + 2.0, "the leader rejoined well after the team paused"
+    lab.wait(lambda: _paused_at(again, "R1") is not None, 30.0, "the restarted leader reporting its pause point")
+    assert _paused_at(again, "R1") == pytest.approx(team_pause, abs=0.05), "the team's pause point, not its rejoin"
+    lab.wait(lambda: "10 exchanges" in _text(again), 30.0, "the restarted agent's clock offset measured")
+    server.stdin.write("resume\n")
+    server.stdin.flush()
+    lab.wait(lambda: "resume at schedule time" in _text(server), 30.0, "the server's resume")
+    resumed = float(re.search(r"resume at schedule time ([\d.]+) s", _text(server)).group(1))
+    assert resumed == pytest.approx(team_pause, abs=0.05), "the schedule continues where the team paused"
+    lab.wait(lambda: lab.speeds()["R1"] > 0.05 and lab.speeds()["R2"] > 0.05, 30.0, "the team moving again")
+
+
+def _paused_at(agent: subprocess.Popen, robot: str) -> float | None:
+    """The schedule time at which the agent's log first says its robot paused."""
+    m = re.search(rf"{robot} at [\d.]+ s: .*\(schedule paused at ([\d.]+) s\)", _text(agent))
+    return float(m.group(1)) if m else None
+
 def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resume(lab):
     server = lab.start("server")
     leader = lab.start("agent", "R1")
@@ -109,6 +140,7 @@ def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resum
     lab.wait(lambda: _csv_has(lab, "R2", "the leaders' postures are back") or "robot R1 back" in _text(server), 30.0,
              "the follower seeing its leader's postures again, and still holding")
     lab.wait(lambda: lab.speeds()["R2"] == 0.0, 30.0, "the holding follower braked to a standstill")
+    _wait_rejoined(lab, leader, "R1")
     server.stdin.write("resume\n")
     server.stdin.flush()
     lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's resume")
@@ -116,6 +148,43 @@ def test_a_follower_held_by_a_suspended_leader_agent_moves_again_only_on_a_resum
     states = _states_after_hold(lab, "R2")
     assert set(states[:-1]) <= {"holding", "stopped"} and states[0] == "holding", \
         "from the hold until the resume, not one cycle ran"
+
+
+def test_an_agent_suspended_and_continued_holds_rejoins_and_drives_after_the_one_resume(lab):
+    """SIGSTOP of the follower's agent (its robot stopped by the firmware watchdog), then SIGCONT: the agent
+    holds (it was out of touch for longer than server_timeout_s), its bus session carries its reports again,
+    and the operator's one resume moves it."""
+    server = lab.start("server")
+    lab.start("agent", "R1")
+    follower = lab.start("agent", "R2")
+    lab.wait(lambda: lab.speeds()["R2"] > 0.05, 90.0, "the follower driving in formation")
+    follower.send_signal(signal.SIGSTOP)
+    try:
+        lab.wait(lambda: lab.speeds()["R2"] == 0.0, 30.0, "the firmware's watchdog stopping the follower")
+        lab.wait(lambda: "robot R2 lost" in _text(server), 30.0, "the server missing R2's postures")
+    finally:
+        follower.send_signal(signal.SIGCONT)
+    lab.wait(lambda: "robot R2 back" in _text(server), 30.0, "R2's postures reaching the server again")
+    _wait_rejoined(lab, follower, "R2")
+    assert lab.speeds()["R2"] == 0.0, "the continued agent did not drive off by itself"
+    server.stdin.write("resume\n")
+    server.stdin.flush()
+    lab.wait(lambda: lab.speeds()["R2"] > 0.05, 30.0, "the follower moving after the operator's one resume")
+
+
+def _wait_rejoined(lab: Lab, agent: subprocess.Popen, robot: str) -> None:
+    """Wait until a continued agent has said why it holds and, when it lost its robot's link meanwhile, the
+    server has heard that the link is back (a resume before that is refused, with the reason)."""
+    lab.wait(lambda: "late, suspended or starved" in _text(agent) or "link lost" in _text(agent), 30.0,
+             f"{robot}'s agent holding after it was continued")
+    server = lab.procs[0]
+
+    def link_back() -> bool:
+        said = _text(server)
+        lost = said.count(f"{robot} lost the link to its robot")
+        return lost >= 1 and lost == said.count(f"{robot} has the link to its robot back")
+
+    lab.wait(lambda: "link lost" not in _text(agent) or link_back(), 30.0, f"the server hearing {robot}'s link back")
 
 
 def _states_after_hold(lab: Lab, robot: str) -> list[str]:

@@ -381,10 +381,11 @@ class RobotAgent:
         self._server_hold = True
         self._pause(f"{why}: holding until the server's resume", "holding")
 
-    def _pause(self, reason: str, state: str) -> None:
-        """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here."""
+    def _pause(self, reason: str, state: str, paused_at: float | None = None) -> None:
+        """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here, or at
+        ``paused_at`` (s of schedule time: the team's, for an agent joining a paused team)."""
         if self.core.t0 is not None and self.paused_at is None:
-            self.paused_at = max(self.team_now() - self.core.t0, 0.0)
+            self.paused_at = max(self.team_now() - self.core.t0, 0.0) if paused_at is None else paused_at
         if state == "holding":
             self.core.hold(reason)
         else:
@@ -440,8 +441,10 @@ class RobotAgent:
                 self.core.t0 = float(b["t0"])
                 late_s = self.team_now() - self.core.t0
                 if late_s > JOIN_LATE_S:
-                    self._pause(f"joined a team already running at schedule time {late_s:.1f} s: holding until "
-                                "a resume", "holding")
+                    team_pause = b.get("paused_at")
+                    self._pause(f"joined a team already running at schedule time {late_s:.1f} s"
+                                + (f", paused at {team_pause:.2f} s" if team_pause is not None else "")
+                                + ": holding until a resume", "holding", team_pause)
                 else:
                     self._event("start (schedule time 0)")
         elif action == "stop":
@@ -650,7 +653,9 @@ class RobotAgent:
 
     def _set_state(self, state: str, reason: str) -> None:
         """Keep and publish the state: on every change, and every ``report_period_s`` (so that a restarted
-        server learns it)."""
+        server learns it); ``link_lost`` stays while the client's link is lost."""
+        if state != "link_lost" and self.robot.link_state is LinkState.LOST:
+            return      # a cycle on the lost link's last SIPs: the team hears link_lost until the link is back
         now = self._mono()
         if state == self.state and reason == self.reason and now - self._last_status < self.settings.report_period_s:
             return

@@ -48,8 +48,9 @@ Kinds and their bodies:
     heartbeat's own ``t`` is the reply's send time), ``config_hash``, ``code_version``.
 ``command`` (the group server: leader and group commands)
     ``target`` (a robot id or ``"*"``), ``action`` (one of :data:`ACTIONS`), ``epoch`` (the server's), for
-    ``teleop`` ``v`` (m/s) and ``w`` (rad/s), for ``start`` ``t0`` (s), for ``resume`` optional ``t0`` (s,
-    the schedule's origin shifted by the hold).
+    ``teleop`` ``v`` (m/s) and ``w`` (rad/s), for ``start`` ``t0`` (s) and, while the team is paused,
+    ``paused_at`` (s, the schedule time it paused at), for ``resume`` optional ``t0`` (s, the schedule's
+    origin shifted by the hold).
 ``plan`` (an agent, about its own robot, every cycle once it drives: its cooperative plan, see
     :mod:`rhlf.formation.plan`)
     ``robot``, ``t0`` (s, team time of the first command), ``dt`` (s, > 0, each command's period), ``v`` and
@@ -292,6 +293,7 @@ def _check_command(b: Mapping, where: str) -> None:
         _num(b, "w", where)
     if action == "start":
         _num(b, "t0", where)
+        _num(b, "paused_at", where, required=False)
     if action == "resume":
         _num(b, "t0", where, required=False)
 

@@ -127,6 +127,8 @@ class GroupServer:
         self.reports: dict[str, dict] = {}
         """Every robot's latest ``preflight`` report body."""
         self.status_bodies: dict[str, dict] = {}
+        self.link_lost: dict[str, str] = {}
+        """Robot -> why, for the robots whose agent's last status said its link to the robot is lost."""
         self.marker_window_s = marker_window_s
         self.marker_seen: dict[str, float] = {}
         """Robot -> when (s, ``mono``) the latest camera fix of it arrived."""
@@ -178,11 +180,18 @@ class GroupServer:
     def _on_status(self, msg: Message) -> None:
         if not self._from_robot(msg):
             return
+        state, reason = msg.body["state"], msg.body.get("reason", "")
         with self._lock:
-            self.states[msg.sender] = (msg.body["state"], msg.body.get("reason", ""))
+            self.states[msg.sender] = (state, reason)
             self.status_bodies[msg.sender] = dict(msg.body)
             if "schedule" in msg.body and msg.sender in self.schedule.followers:
                 self._reported_schedules[msg.sender] = list(msg.body["schedule"])
+            was_lost = self.link_lost.pop(msg.sender, None) is not None
+            if state == "link_lost":
+                self.link_lost[msg.sender] = reason
+        if was_lost != (state == "link_lost"):      # the operator's resume waits for the link
+            log.warning("server: %s %s", msg.sender, f"lost the link to its robot: {reason}" if state == "link_lost"
+                        else f"has the link to its robot back ({state}: {reason})")
 
     def _on_clock(self, msg: Message) -> None:
         if self._from_robot(msg):
@@ -240,14 +249,14 @@ class GroupServer:
     def paused_at(self) -> float | None:
         """Schedule time (s) at which the team paused: the group leader's report, else the earliest robot's,
         else the server's own stop; None when the team has not started or is not paused, and while the group
-        leader reports that it runs (a resume then rejoins the held robots to its schedule)."""
+        leader reports that it runs and is not lost (a resume then rejoins the held robots to its schedule)."""
         with self._lock:
             reported = {r: b["paused_at"] for r, b in self.status_bodies.items() if b.get("paused_at") is not None}
             lead = self.status_bodies.get(self.schedule.group_leader, {})
         if self.schedule.group_leader in reported:
             return reported[self.schedule.group_leader]
-        if lead.get("state") == "running":    # the leader drives on: the held robots rejoin its schedule
-            return None
+        if lead.get("state") == "running" and self.schedule.group_leader not in self.lost:
+            return None                       # the leader drives on: the held robots rejoin its schedule
         if reported:
             return min(reported.values())
         return self._paused_at
@@ -288,7 +297,7 @@ class GroupServer:
         was sent)."""
         with self._lock:
             links = [f"{r}: its agent's link to the robot is down ({why}): resume once the agent reports it back"
-                     for r, (st, why) in sorted(self.states.items()) if st == "link_lost"]
+                     for r, why in sorted(self.link_lost.items())]
         problems = links + self.preflight_problems()
         if problems:
             for p in problems:
@@ -407,8 +416,11 @@ class GroupServer:
             self.start(now + self.start_delay_s)
         elif self.t0 is not None and now >= self.t0:
             # repeated, also while the group is stopped: a late or restarted agent learns the origin and holds,
-            # so that the operator's one resume moves it with the others
-            self.command("start", t0=self.t0)
+            # so that the operator's one resume moves it with the others; while the team is paused, with the
+            # schedule time it paused at, which the agent then reports as its own (a restarted group leader
+            # must not make its rejoin time the team's pause point)
+            paused = self.paused_at()
+            self.command("start", t0=self.t0, **({"paused_at": paused} if paused is not None else {}))
         for r in self.schedule.robots:
             age = mono - seen[r] if r in seen else (now - self.t0 if self.t0 is not None else 0.0)
             if r not in self.lost and self.t0 is not None and age > self.lost_after_s:
