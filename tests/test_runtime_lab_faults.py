@@ -175,7 +175,8 @@ def test_an_agent_suspended_and_continued_holds_rejoins_and_drives_after_the_one
 def _wait_rejoined(lab: Lab, agent: subprocess.Popen, robot: str) -> None:
     """Wait until a continued agent has said why it holds and, when it lost its robot's link meanwhile, the
     server has heard that the link is back (a resume before that is refused, with the reason)."""
-    lab.wait(lambda: "late, suspended or starved" in _text(agent) or "link lost" in _text(agent), 30.0,
+    lab.wait(lambda: any(why in _text(agent) for why in ("late, suspended or starved", "link lost",
+                                                         "no heartbeat from the group server")), 30.0,
              f"{robot}'s agent holding after it was continued")
     server = lab.procs[0]
 

@@ -331,6 +331,7 @@ class RobotAgent:
         t4 = self.robot.clock.now()
         if not self._authorised(msg):
             return
+        self._check_gap()
         before = self.watch.epoch
         why = self.watch.heartbeat(msg, holding=self.core.stopped_reason is not None)
         if why is not None:
@@ -380,6 +381,17 @@ class RobotAgent:
             return
         self._server_hold = True
         self._pause(f"{why}: holding until the server's resume", "holding")
+
+    def _check_gap(self) -> None:
+        """Before a heartbeat is taken: a silence longer than ``server_timeout_s`` plus the grace, which the
+        control cycle's check would have caught had it run (this agent stopped in the middle of a cycle, then
+        continued), holds: whoever was silent, the agent was out of touch that long."""
+        gap, limit = self.watch.silent_for(), self.settings.server_timeout_s + self.watch.grace_s
+        if self._server_hold or self.core.t0 is None or gap is None or gap <= limit:
+            return
+        self._server_hold = True
+        self._pause(f"no heartbeat from the group server for {gap:.2f} s (server_timeout_s "
+                    f"{self.settings.server_timeout_s:g} s): holding until the server's resume", "holding")
 
     def _pause(self, reason: str, state: str, paused_at: float | None = None) -> None:
         """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here, or at

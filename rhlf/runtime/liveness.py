@@ -19,7 +19,9 @@ Rules (summarised in README's runtime section; the stop guarantees are in ``hard
   heartbeat arriving in it ends the silence, otherwise the first check after it declares the loss. A check
   more than ``timeout_s`` late (a suspended process) declares the loss at once, whatever the silence (the
   heartbeats it reads then are old ones, queued while it was stopped): the robot drove blind for longer than
-  it may.
+  it may. For the same reason a heartbeat that arrives after a silence longer than ``timeout_s`` plus
+  ``grace_s`` is a loss (the agent's check would have declared it, had it run: the agent was stopped in the
+  middle of a cycle).
 * Clock offset, NTP-style: the agent's ``clock`` message leaves at t1 (its clock) and reaches the server at
   t2; a heartbeat leaving at t3 echoes (t1, t2) and reaches the agent at t4. Then
   offset = ((t2 - t1) + (t3 - t4)) / 2 (server minus agent) and delay = (t4 - t1) - (t3 - t2); the offset's
@@ -132,6 +134,7 @@ class ServerWatch:
     def __init__(self, timeout_s: float, window_s: float, mono: Callable[[], float],
                  team_now: Callable[[], float], grace_s: float = GRACE_S) -> None:
         self.timeout_s = timeout_s
+        self.grace_s = grace_s
         self._silence = SilenceCheck(timeout_s, grace_s)
         self.window_s = window_s
         self.mono = mono

@@ -271,15 +271,15 @@ class GroupServer:
         return lead if lead is not None else self.now() - self.t0
 
     def _announce_hold(self) -> None:
-        """Log once per pause, when the robots report it, that the team holds, why, and that only a resume
-        moves it."""
+        """Log once per pause, when the robots report it and a resume would be accepted, that the team holds,
+        why, and that only a resume moves it."""
         with self._lock:
             reported = {r: b for r, b in sorted(self.status_bodies.items()) if b.get("paused_at") is not None}
         if not reported:
             self._hold_announced = self._hold_announced and self.paused_at() is not None
             return
-        if self._hold_announced:
-            return
+        if self._hold_announced or self.link_lost or self.preflight_problems():
+            return          # said once a resume can go (a restarted server first hears every agent's report)
         self._hold_announced = True
         why = "; ".join(f"{r} {b['state']}: {b['reason']}" for r, b in reported.items())
         paused = self.paused_at()
