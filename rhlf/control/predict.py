@@ -171,10 +171,14 @@ class SampledCost:
 
     With ``cost_to_go`` the terminal cost is instead each candidate's own infinite-horizon cost-to-go
     under the running weights (see :func:`cost_to_go`), which removes the myopia of a short horizon.
+
+    The defaults weigh e_y most (it is the error a unicycle removes slowest) and e_x three times e_θ: with e_x
+    weighed as e_θ is, a follower that has to fall back along its leader's path (the switch to a column) closed
+    that gap last, the sequential phase of `switch` settling in 13.2 s instead of 8.1 s.
     """
 
-    q: tuple[float, float, float] = (1.0, 8.0, 0.25)
-    p: tuple[float, float, float] = (1.0, 16.0, 0.5)
+    q: tuple[float, float, float] = (3.0, 8.0, 0.25)
+    p: tuple[float, float, float] = (3.0, 16.0, 0.5)
     cost_to_go: bool = False
     vd_floor: float = 0.03
 
