@@ -9,6 +9,8 @@ little lens distortion, tilted 3°), three robots with 150 mm markers (an AmigoB
 0.25 m) at random poses across the view, sensor noise σ = 3 grey levels, each robot driving at 0.75 m/s during
 a 10 ms exposure.
 
+* the synthetic camera's rendering of a frame (CPU time; what ``rhlf demo --camera vision`` spends per image
+  besides the detection);
 * detection + pose of all robots in one frame, on one core (OpenCV limited to one thread): median and p99 ms of
   wall time, and of the thread's CPU time (what the work costs when other programs share the cores);
 * accuracy against the rendered truth (the pose at the middle of the exposure): RMS position (mm) and heading
@@ -79,12 +81,14 @@ def pct(values: list[float], q: float) -> float:
 def accuracy_and_time(frames: int, seed: int) -> dict:
     model, cam, pipe = rig()
     rng = np.random.default_rng(seed)
-    errs, times, cpu = [], [], []
+    errs, times, cpu, render_cpu = [], [], [], []
     wrong = visible = found = 0
     for k in range(frames):
         poses = random_scene(model, rng)
         bodies = robot_bodies(poses, MARKERS, {n: (SPEED, 0.0) for n in poses})
+        r0 = time.thread_time()
         image = cam.render(bodies, frame=k)
+        render_cpu.append(time.thread_time() - r0)
         t0, c0 = time.perf_counter(), time.thread_time()
         res = pipe.detect(image)
         times.append(time.perf_counter() - t0)
@@ -103,6 +107,8 @@ def accuracy_and_time(frames: int, seed: int) -> dict:
     ms, cpu_ms = [t * 1000.0 for t in times], [t * 1000.0 for t in cpu]
     return {"frames": frames, "detect_ms_median": statistics.median(ms), "detect_ms_p99": pct(ms, 99),
             "detect_cpu_ms_median": statistics.median(cpu_ms), "detect_cpu_ms_p99": pct(cpu_ms, 99),
+            "render_cpu_ms_median": 1000.0 * statistics.median(render_cpu),
+            "render_cpu_ms_p99": 1000.0 * pct(render_cpu, 99),
             "rms_mm": 1000.0 * math.sqrt(float(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
             "rms_deg": math.degrees(math.sqrt(float(np.mean(e[:, 2] ** 2)))),
             "max_mm": 1000.0 * float(np.max(np.hypot(e[:, 0], e[:, 1]))),
@@ -200,6 +206,8 @@ def main() -> int:
         print(f"detection + pose, 3 robots, 1280x720, one core: median {a['detect_ms_median']:.1f} ms, "
               f"p99 {a['detect_ms_p99']:.1f} ms (goal <= 15 ms); CPU time of the thread: median "
               f"{a['detect_cpu_ms_median']:.1f} ms, p99 {a['detect_cpu_ms_p99']:.1f} ms")
+        print(f"synthetic camera: rendering a frame of the 3 robots (CPU time): median {a['render_cpu_ms_median']:.1f} ms, "
+              f"p99 {a['render_cpu_ms_p99']:.1f} ms")
         print(f"accuracy over {a['frames']} frames: RMS {a['rms_mm']:.2f} mm (max {a['max_mm']:.1f} mm), "
               f"{a['rms_deg']:.3f} deg (goals <= 5 mm, <= 0.5 deg); wrong identities {a['wrong_identities']} (goal 0); "
               f"detected {100 * a['detected_share']:.2f} % of visible markers (goal >= 99 %)")
