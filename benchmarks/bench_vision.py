@@ -175,10 +175,12 @@ def print_demo(emulated: list[dict], vis: dict) -> None:
         widths = {k: hi - lo for k, (lo, hi) in ((k, v) for k, v in spread.items() if v is not None)}
         inside = [k for k, v in spread.items() if v is not None and vis["settling_s"].get(k) is not None
                   and v[0] <= vis["settling_s"][k] <= v[1]]
+        medians = {k: statistics.median(r["settling_s"][k] for r in emulated) for k, v in spread.items() if v is not None}
+        off = [abs(vis["settling_s"][k] - m) for k, m in medians.items() if vis["settling_s"].get(k) is not None]
         print(f"the emulated camera's own settling times over seeds {', '.join(str(r['seed']) for r in emulated)}: "
               + ", ".join(f"{k} {'never in some' if v is None else f'{v[0]:.1f}-{v[1]:.1f}'}" for k, v in spread.items())
               + f"; largest spread {max(widths.values(), default=0.0):.1f} s; the vision camera's inside the range "
-              f"in {len(inside)} of {len(spread)} phases")
+              f"in {len(inside)} of {len(spread)} phases, at most {max(off, default=0.0):.1f} s from the median")
 
 
 def main() -> int:
