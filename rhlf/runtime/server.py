@@ -481,7 +481,7 @@ class GroupServer:
             if self.narrow.explains(sched):
                 runs.append(sched)
         if not runs:
-            log.warning("server: no follower reports a schedule of this server's configuration; the configured one")
+            log.warning("server: no follower reports a schedule of this server's configuration: keeping the configured one")
             return
         newest = max(runs, key=lambda sc: (sc.entries[-1].t, len(sc.entries)))
         if newest != self.schedule:
