@@ -450,7 +450,8 @@ class GroupServer:
         """To each robot, its teammates within ``neighbour_radius_m`` but its leaders (whose postures it hears
         itself), from their postures received within ``lost_after_s``; an empty list once when none is left."""
         if self._leaders is None or self._leaders[0] != self.schedule:
-            self._leaders = (self.schedule, {r: frozenset(leaders_over(self.schedule, r)) for r in self.schedule.robots})
+            self._leaders = (self.schedule,
+                             {r: frozenset(leaders_over(self.schedule, r)) for r in self.schedule.robots})
         leaders = self._leaders[1]
         fresh = {r: b for r, b in postures.items() if mono - seen[r] <= self.lost_after_s}
         reach = self.neighbour_radius_m
@@ -481,7 +482,8 @@ class GroupServer:
             if self.narrow.explains(sched):
                 runs.append(sched)
         if not runs:
-            log.warning("server: no follower reports a schedule of this server's configuration: keeping the configured one")
+            log.warning("server: no follower reports a schedule of this server's configuration: "
+                        "keeping the configured one")
             return
         newest = max(runs, key=lambda sc: (sc.entries[-1].t, len(sc.entries)))
         if newest != self.schedule:
