@@ -197,7 +197,7 @@ class FollowerController:
         if self._plan_inputs is None:
             return None
         t, ctx, gains, path, leaders, active, plans = self._plan_inputs
-        if path is not None and self._changes_ahead(t, active):
+        if path is not None and self._changes_ahead(t):
             path = self._rolled_path(t, leaders, active, plans, {}, False) or path
         if path is not None:
             vd, wd, inc = path
@@ -211,7 +211,7 @@ class FollowerController:
                                       w_prev=ctx.w_prev, increments=inc)
         return Plan(self.name, t, pdt, tuple(vs.tolist()), tuple(ws.tolist()))
 
-    def _changes_ahead(self, t: float, active) -> bool:
+    def _changes_ahead(self, t: float) -> bool:
         """Whether this follower's relation changes within the policy's horizon from t (s)."""
         end = t + self.policy.horizon_steps(self.dt) * self.policy.pred_dt(self.dt)
         return any(t < s <= end and self.schedule.relation_at(self.name, s).since == s
