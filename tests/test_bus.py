@@ -207,3 +207,17 @@ def test_a_status_with_a_malformed_schedule_is_refused(schedule, reason):
     with pytest.raises(MessageError) as err:
         Codec().decode(Codec().encode(msg))
     assert reason in str(err.value)
+
+
+def test_a_neighbours_message_round_trips_and_a_malformed_one_is_refused():
+    from rhlf.runtime.messages import neighbours_body
+    body = neighbours_body("R3", {"R5": posture_body("R5", 12.34567, 1.23456, -0.5, 0.1, 0.2, 0.0)})
+    assert body["near"] == [["R5", 12.346, 1.235, -0.5, 0.1, 0.2, 0.0]]           # mm, mrad, ms
+    msg = Message("neighbours", "server", 4, 12.4, body)
+    assert Codec().decode(Codec().encode(msg)) == msg
+    for near, reason in (([["R5", 1.0, 2.0]], "body.near[0]: must be [robot, t_pose s"),
+                         ([["R 5", 1.0, 0, 0, 0, 0, 0]], "body.near[0][0]: must be an id"),
+                         ([["R5", 1.0, 0, "x", 0, 0, 0]], "body.near[0][3]: must be a number")):
+        with pytest.raises(MessageError, match=reason.replace("[", r"\[").replace("]", r"\]")):
+            Codec().decode(Codec().encode(Message("neighbours", "server", 5, 1.0, {"target": "R3", "near": near})))
+    assert authorised(msg, "server") is None and "only the group server" in authorised(msg, "other")
