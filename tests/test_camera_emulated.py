@@ -48,6 +48,19 @@ def test_frame_rate_latency_and_true_image_time():
     assert all(g == pytest.approx(0.2) for g in gaps)
 
 
+def test_a_fix_is_delivered_at_the_first_poll_its_latency_has_passed_despite_rounding():
+    # polled once per 0.1 s SIP cycle on summed times (2.0 + 0.2 > 2.2 in floating point): every fix comes out
+    # at the poll 0.2 s after its image, none a cycle late
+    w = World()
+    cam = CeilingCamera(w.poses, frame_rate_hz=5.0, latency_s=0.2, noise_std_m=0.0, noise_std_rad=0.0)
+    delays = []
+    for _ in range(300):
+        w.t += 0.1
+        delays += [w.t - f.t_image_s for f in cam.poll(w.t)]
+    assert len(delays) == 2 * 149
+    assert all(d == pytest.approx(0.2, abs=1e-6) for d in delays)
+
+
 def test_field_of_view():
     w = World()
     cam = CeilingCamera(w.poses, field_of_view=FieldOfView(-2.0, 2.0, 0.0, 2.0), latency_s=0.0)

@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 __all__ = ["CameraFix", "CameraStats", "CeilingCamera", "FieldOfView"]
 
-_TIME_EPS_S = 1e-9  # a poll this close before a frame's time takes the frame (rounding of summed time steps)
+_TIME_EPS_S = 1e-9  # a poll this close before a frame's (or a fix's delivery) time takes it (rounding of summed time steps)
 
 TruePoses = Mapping[str, tuple[float, float, float]]
 
@@ -169,7 +169,7 @@ class CeilingCamera:
             # next frame on the regular grid; frames missed between polls are skipped, not taken late
             self._frame_index = math.floor((now_s + _TIME_EPS_S - self._start_s) / self.period_s) + 1
         out: list[CameraFix] = []
-        while self._in_flight and self._in_flight[0][0] <= now_s:
+        while self._in_flight and self._in_flight[0][0] <= now_s + _TIME_EPS_S:      # rounding, as for frames
             out.append(heapq.heappop(self._in_flight)[2])
         self.stats.delivered += len(out)
         return out
