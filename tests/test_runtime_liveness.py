@@ -180,6 +180,15 @@ def test_a_check_on_time_a_long_stall_or_a_silence_older_than_the_stall_hold_at_
     assert w.lost(late_s=0.2) is not None
 
 
+def test_a_heartbeat_ending_a_silence_beyond_the_timeout_and_the_grace_is_a_loss():
+    """The agent was stopped in the middle of a cycle and continued: its next check is on time, and the
+    heartbeats queued meanwhile could hide the stall, so the first of them says the silence was a loss."""
+    w, mono = _watch_after_heartbeat()
+    mono.t = 10.58
+    assert w.gap_lost() is None, "within the timeout and the grace: the check's rule decides"
+    mono.t = 12.3
+    assert w.gap_lost() == "no heartbeat from the group server for 2.30 s (server_timeout_s 0.5 s)"
+
 @pytest.mark.parametrize("step_s", [0.1, 0.025])
 def test_the_server_heartbeats_every_period_when_its_loop_wakes_late_by_varying_amounts(step_s):
     """A server loop stepping every ``step_s``, each step woken 0-20 ms late: a heartbeat in every step of a

@@ -331,7 +331,10 @@ class RobotAgent:
         t4 = self.robot.clock.now()
         if not self._authorised(msg):
             return
-        self._check_gap()
+        if not self._server_hold and self.core.t0 is not None:
+            # a silence the control cycle's check would have caught had it run (this agent was stopped in the
+            # middle of a cycle, then continued): whoever was silent, the agent was out of touch that long
+            self._hold_for_server(self.watch.gap_lost())
         before = self.watch.epoch
         why = self.watch.heartbeat(msg, holding=self.core.stopped_reason is not None)
         if why is not None:
@@ -374,24 +377,13 @@ class RobotAgent:
     def _check_server(self, late_s: float) -> None:
         """Hold when the server has gone silent, or this agent was out of touch (once per loss); ``late_s``: this
         check's lateness (s), counted only once the run started (before it nothing moves)."""
-        if self._server_hold:
-            return
-        why = self.watch.lost(late_s if self.core.t0 is not None else 0.0)
-        if why is None:
-            return
-        self._server_hold = True
-        self._pause(f"{why}: holding until the server's resume", "holding")
+        if not self._server_hold:
+            self._hold_for_server(self.watch.lost(late_s if self.core.t0 is not None else 0.0))
 
-    def _check_gap(self) -> None:
-        """Before a heartbeat is taken: a silence longer than ``server_timeout_s`` plus the grace, which the
-        control cycle's check would have caught had it run (this agent stopped in the middle of a cycle, then
-        continued), holds: whoever was silent, the agent was out of touch that long."""
-        gap, limit = self.watch.silent_for(), self.settings.server_timeout_s + self.watch.grace_s
-        if self._server_hold or self.core.t0 is None or gap is None or gap <= limit:
-            return
-        self._server_hold = True
-        self._pause(f"no heartbeat from the group server for {gap:.2f} s (server_timeout_s "
-                    f"{self.settings.server_timeout_s:g} s): holding until the server's resume", "holding")
+    def _hold_for_server(self, why: str | None) -> None:
+        if why is not None:
+            self._server_hold = True
+            self._pause(f"{why}: holding until the server's resume", "holding")
 
     def _pause(self, reason: str, state: str, paused_at: float | None = None) -> None:
         """Stop (``stopped``) or hold (``holding``) until a resume; the schedule pauses here, or at

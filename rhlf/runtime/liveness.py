@@ -219,5 +219,13 @@ class ServerWatch:
         return f"no heartbeat from the group server for {s:.2f} s ({limit}" + (
             f"; this agent ran {late_s:.2f} s late)" if late_s > 0 else ")")
 
+    def gap_lost(self) -> str | None:
+        """Before a heartbeat arriving now is taken: why the silence it ends is a loss (longer than
+        ``timeout_s`` plus ``grace_s``, which a check would have declared had it run), else None."""
+        s = self.silent_for()
+        if s is None or s <= self.timeout_s + self.grace_s:
+            return None
+        return f"no heartbeat from the group server for {s:.2f} s (server_timeout_s {self.timeout_s:g} s)"
+
 
 __all__ = ["ClockOffset", "GRACE_S", "OffsetSample", "ServerWatch", "SilenceCheck"]
