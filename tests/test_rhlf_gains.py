@@ -154,9 +154,10 @@ def test_noise_aware_fast_mode_lowers_gains_near_the_formation():
 
 
 def test_noise_aware_fast_mode_removes_a_large_heading_error_as_without_noise():
-    """A heading error ten times the noise (R3 of switch, 7 s into a noisy run) is removed with the gains the
-    noise-free design picks; weighing the stationary noise cost in full there kept k_y 2, k_θ 0.5 and left
-    e_θ to decay over seconds. Near the formation the noise still decides."""
+    """A heading error ten times the noise (R3 of switch, 7 s into a noisy run, the noise from the poses'
+    covariances) is removed with the gains the noise-free design picks; weighing the stationary noise cost in
+    full there kept k_y 2, k_θ 0.5 and left e_θ to decay over seconds. Near the formation the noise still
+    decides."""
     noise = (0.032, 0.037)
     far = GainContext(np.array([0.017, 0.070, -0.241]), 0.15, 0.0, 0.15, 0.0, error_noise=noise)
     near = GainContext(np.array([0.005, 0.01, 0.01]), 0.15, 0.0, 0.15, 0.0, error_noise=noise)
@@ -164,3 +165,6 @@ def test_noise_aware_fast_mode_removes_a_large_heading_error_as_without_noise():
     assert FastGains().select(far).gains == free
     assert FastGains(noise_transient=False).select(far).gains.k_y <= 2.0
     assert FastGains().select(near).gains.k_y <= 2.0
+    # a configured noise is for raw estimates, whose measured error is too noisy to judge its size: in full
+    raw = dataclasses.replace(far, error_noise=None)
+    assert FastGains(error_noise=noise).select(raw).gains == FastGains(noise_transient=False).select(far).gains

@@ -321,7 +321,8 @@ class FastGains:
                               w_prev=ctx.w_prev, weights=self.weights, increments=inc, backend=self.backend)
         noise = self._noise(ctx)
         if noise != (0.0, 0.0):
-            j = j + self.noise_share(ctx.e, noise) * self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt, noise)
+            share = 1.0 if ctx.error_noise is None else self.noise_share(ctx.e, noise)
+            j = j + share * self.noise_cost(kx, ky, kt, ctx.v_d, ctx.dt, noise)
         mask = self._admissible(ctx)
         return j if mask is None else np.where(mask, j, np.inf)
 
@@ -341,6 +342,10 @@ class FastGains:
         ``noise_transient`` the term is weighed by 1 / (1 + (‖e‖² / v_n)²), v_n = 2σ_e² + σ_θ² the expected
         square of the error's noise: about 1 where the error is noise-sized, falling with (v_n/‖e‖²)² beyond.
         (A share falling only as v_n/‖e‖² lets single noise spikes of the measured error pick high gains.)
+        It is applied where the noise comes from the poses' covariances (the context's ``error_noise``): the
+        follower then filters the poses, so its measured error is smooth enough to judge its size. A configured
+        ``error_noise`` is for raw estimates, whose measured error is as noisy as v_n itself (the share would
+        follow the noise: steady RMS ‖e‖ 0.020 against 0.017 on `switch` R2), so there the term counts in full.
         """
         if not self.noise_transient:
             return 1.0
