@@ -1,8 +1,10 @@
 """The paper's experiments end to end: emulated robots, real protocol, camera, estimators, bus, server.
 
-Stated tolerance against the in-process simulation of the control issue (``rhlf.sim.simulator``, exact poses, no
-protocol): ∫|e|² within 5 % and the settling time of |e| < 0.05 within 6 s wherever both settle, for constant
-and `paper` gains. What differs between the two: the runtime's errors come from camera-corrected pose
+Stated tolerance against the in-process simulation (``rhlf.sim.simulator``, exact poses, no protocol), for
+constant and `paper` gains: ∫|e|² within 5 %, and the settling of |e| < 0.05 bracketed within 6 s: where one run
+settles below 0.05, the other has settled below 0.05 · 1.2 no more than 6 s later. (Where |e| hovers at the
+threshold for tens of seconds, as R3's does under constant gains, the last crossing of 0.05 itself moves by more
+than that with any change of noise; a 20 % wider band on the other side does not.) What differs between the two: the runtime's errors come from camera-corrected pose
 estimates (camera noise 5 mm, 0.5°), commands are rounded to whole mm/s and deg/s by the protocol, the
 firmware ramps the wheels at its accelerations, and the leader is an AmigoBot.
 """
@@ -18,10 +20,12 @@ from rhlf.runtime.emulated import TeamSettings, unplug
 from rhlf.runtime.plots import plotting_available
 from rhlf.runtime.runlog import read_run_csv
 from rhlf.formation.scenario import load_scenario
+from rhlf.sim.metrics import NORM_THRESHOLD, settling_time
 from rhlf.sim.simulator import simulate
 
 IE2_TOLERANCE = 0.05
 SETTLE_TOLERANCE_S = 6.0
+SETTLE_BAND = 1.2
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +56,24 @@ def test_demo_writes_everything(demo):
 
 @pytest.mark.parametrize("index", [0, 1, 2])
 def test_experiment_matches_in_process_simulation(demo, index):
-    _, results = demo
+    out, results = demo
     doc = results[index].document
-    sim = simulate(load_scenario(doc["scenario"]), doc["gains"]).document()
+    scenario = load_scenario(doc["scenario"])
+    run = simulate(scenario, doc["gains"])
+    sim = run.document()
+    tracks = read_run_csv(out / doc["log"])
     for name, got in doc["followers"].items():
         want = sim["followers"][name]
         assert got["ie2"] == pytest.approx(want["ie2"], rel=IE2_TOLERANCE), name
-        for p, q in zip(got["phases"], want["phases"]):
-            if p["t_e"] is not None and q["t_e"] is not None:
-                assert abs(p["t_e"] - q["t_e"]) <= SETTLE_TOLERANCE_S, (name, p["name"], p["t_e"], q["t_e"])
+        tr, log = tracks[name], run.logs[name].arrays()
+        demo_norm = (tr.t, np.linalg.norm(np.column_stack([tr["e_x"], tr["e_y"], tr["e_theta"]]), axis=1))
+        sim_norm = (log["t"], np.linalg.norm(log["e"], axis=1))
+        for phase in scenario.phases:
+            for (a, b) in ((demo_norm, sim_norm), (sim_norm, demo_norm)):
+                strict = settling_time(*a, NORM_THRESHOLD, phase.t0, phase.t1)
+                if strict is not None:
+                    loose = settling_time(*b, SETTLE_BAND * NORM_THRESHOLD, phase.t0, phase.t1)
+                    assert loose is not None and loose <= strict + SETTLE_TOLERANCE_S, (name, phase.name, strict, loose)
         assert got["k_x"] == pytest.approx(want["k_x"], abs=1e-9)
         assert got["k_theta"] == pytest.approx(want["k_theta"], abs=1e-9), (name, got["k_theta"], want["k_theta"])
 
