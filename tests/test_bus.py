@@ -135,6 +135,16 @@ def test_malformed_on_the_bus_is_logged_and_never_raises(caplog):
     assert len(got) == 1                       # still working after the garbage
 
 
+def test_rejections_differing_only_in_their_numbers_are_one_reason_logged_once(caplog):
+    bus = InProcessBus(InProcessHub())
+    with caplog.at_level(logging.WARNING, logger="rhlf.runtime.bus"):
+        for skew in (-4.92, -4.83, -4.71):
+            bus.reject("command/server", f"R2: its time stamp is {skew:+.2f} s from team time (window 1 s)")
+    assert bus.stats.rejected == 3
+    assert bus.stats.reasons == {"R2: its time stamp is # s from team time (window # s)": 3}
+    assert caplog.text.count("rejected message") == 1 and "-4.92 s" in caplog.text   # the first, in full
+
+
 def test_failing_handler_does_not_break_delivery():
     hub = InProcessHub()
     a, b = InProcessBus(hub), InProcessBus(hub)

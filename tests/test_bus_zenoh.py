@@ -81,7 +81,7 @@ def test_tcp_loopback_delivery_and_validation():
         while agent.stats.rejected < n + 2 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert agent.stats.rejected == n + 2
-        assert any("unknown message version 99" in r for r in agent.stats.reasons)
+        assert any("unknown message version #" in r for r in agent.stats.reasons)
     finally:
         agent.close()
         server.close()

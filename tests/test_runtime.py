@@ -340,7 +340,7 @@ def test_agents_accept_orders_only_from_the_group_server(caplog):
         member.publish(Message("formation", "server", 5, team.clock.now(), {"t0": 0.0, "schedule": bad}))
         assert follower.bus.stats.rejected == before + 4
         reasons = " ".join(follower.bus.stats.reasons)
-        assert "only the group server" in reasons and "unsigned" in reasons and "unknown message version 2" in reasons
+        assert "only the group server" in reasons and "unsigned" in reasons and "unknown message version #" in reasons
         assert "unusable formation schedule" in reasons
         team.run(3.0)
         assert follower.state == "running" and follower.core.schedule == STOP.schedule

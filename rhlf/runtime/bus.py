@@ -25,6 +25,7 @@ robot's postures).
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -38,6 +39,9 @@ log = logging.getLogger(__name__)
 Callback = Callable[[Message], None]
 
 
+_NUMBER = re.compile(r"(?<![A-Za-z_\d.])[-+]?\d+(?:\.\d+)?")   # a number, not part of a name such as R2
+
+
 @dataclass
 class BusStats:
     """Counters of one bus endpoint."""
@@ -49,7 +53,8 @@ class BusStats:
     rejected: int = 0
     callback_errors: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
-    """Rejections by reason (first 60 characters of the reason)."""
+    """Rejections by reason: the first 60 characters of the reason with its numbers as ``#`` (a stamp's skew or
+    a sequence number differs from message to message; the reason does not)."""
 
 
 class TeamBus:
@@ -150,7 +155,7 @@ class TeamBus:
 
     def _reject(self, key: str, reason: str) -> None:
         self.stats.rejected += 1
-        short = reason[:60]
+        short = _NUMBER.sub("#", reason)[:60]
         n = self.stats.reasons.get(short, 0) + 1
         self.stats.reasons[short] = n
         if n == 1 or n % 100 == 0:
