@@ -122,15 +122,16 @@ def test_unplugged_follower_stops_and_is_reported(tmp_path):
 
 
 def test_bus_losing_the_leaders_posture_makes_followers_hold_until_a_resume(tmp_path):
-    """1.5 s without the leader's postures: longer than the stale limit (0.5 s), shorter than lost (2 s). The
-    followers hold until the server's resume at 15 s, though the postures are back at 11.5 s."""
+    """1.7 s without the leader's postures: longer than the stale limit (0.5 s) and the latch after it (1 s),
+    shorter than lost (2 s), each by at least one cycle. The followers hold until the server's resume at 15 s,
+    though the postures are back at 11.7 s."""
     exp = Experiment("H", "backwards", "paper", "bus loss")
     seen = {}
 
     def on_team(team):
         def drop(key, data):
             t0 = team.server.t0
-            return key.endswith("/robot/R1/posture") and t0 is not None and 10.0 <= team.clock.now() - t0 < 11.5
+            return key.endswith("/robot/R1/posture") and t0 is not None and 10.0 <= team.clock.now() - t0 < 11.7
         team.hub.drop = drop
 
     def during(team, t):
