@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from aria_link.client import LinkState, Robot
+from aria_link.client.replay import replay_capture
 from aria_link.protocol import Command, PacketParser, decode_command
 
 from test_client_helpers import wait_until
@@ -154,14 +155,16 @@ def test_the_client_drives_the_recorded_simulator_and_reconnects_after_it_restar
         sim.close()
 
 
-def test_sips_read_together_keep_a_cycle_apart_in_time():
+def test_sips_read_together_keep_a_cycle_apart_in_time(tmp_path):
     """Two SIPs that arrive in one read (a link that caught up) are stamped a SIP cycle apart, the newer at the
-    read: stamped alike, the older one's pose would stand for the newer and the newer's odometry be dropped."""
+    read: stamped alike, the older one's pose would stand for the newer and the newer's odometry be dropped.
+    The replay of the session's capture stamps them alike."""
     sim = RecordedSimulator(pairs=True)
     sim.start()
     heard: list = []
+    cap = tmp_path / "pairs.cap"
     try:
-        with Robot.connect(sim.url, handle_signals=False) as robot:
+        with Robot.connect(sim.url, handle_signals=False, capture=cap) as robot:
             robot.add_listener(heard.append)
             assert wait_until(lambda: len(heard) >= 12, 10)
             cycle = robot.sip_cycle_s
@@ -173,3 +176,5 @@ def test_sips_read_together_keep_a_cycle_apart_in_time():
     together = [i for i, g in enumerate(gaps) if abs(g - cycle) < 1e-6
                 and abs(heard[i + 1].read_monotonic - heard[i].read_monotonic - cycle) < 1e-6]
     assert together  # the pairs were read together, and placed a cycle apart
+    replayed = replay_capture(cap).states
+    assert all(replayed[s.sip_count - 1] == s for s in heard)

@@ -5,12 +5,12 @@ import threading
 
 from ..link import Link, LinkError
 from ..protocol import (
-    CONFIG_TYPE, RESET_TYPES, SIP_MOVING, SIP_STOPPED, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket,
-    MotorSip, Packet, PacketParser, decode,
+    CONFIG_TYPE, RESET_TYPES, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket, MotorSip, Packet,
+    PacketParser, decode,
 )
 from .commands import Limits
 from .core import RobotCore, log
-from .state import LinkState
+from .state import LinkState, sip_ages
 
 
 class ReaderMixin(RobotCore):
@@ -37,25 +37,12 @@ class ReaderMixin(RobotCore):
                     # a chunk read is processed whole, even if the link was declared lost meanwhile:
                     # the capture has it before the untrack marker, so a replay takes it in too
                     packets = parser.feed(data, now=t)
-                    ages = self._sip_ages(packets)
+                    ages = sip_ages(packets, self.sip_cycle_s)
                     for packet, age in zip(packets, ages):
                         self._on_packet(packet, t, session, link, age)
                     self._counters.add("bytes_handled", len(data))
         finally:
             self._end_session(session, parser)
-
-    def _sip_ages(self, packets: list[Packet]) -> list[float]:
-        """How long (s) before the read each of one chunk's packets is taken to have arrived: a chunk holding n
-        SIPs (a reader that ran late, a link that stalled and caught up) gives its last SIP the read's time and
-        each earlier one a SIP cycle more, so that each SIP's odometry keeps its own time (stamped alike, every
-        SIP but the first would be a sample no newer than the one before, and lost to an estimator)."""
-        sips = [i for i, p in enumerate(packets) if p.type in (SIP_STOPPED, SIP_MOVING)]
-        ages = [0.0] * len(packets)
-        if len(sips) > 1:
-            cycle = self.sip_cycle_s
-            for rank, i in enumerate(reversed(sips)):
-                ages[i] = rank * cycle
-        return ages
 
     @property
     def sip_cycle_s(self) -> float:
@@ -66,7 +53,7 @@ class ReaderMixin(RobotCore):
     def _on_packet(self, packet: Packet, t: float, session: int, link: Link, age_s: float = 0.0) -> None:
         """Every packet of a session (handshake and reader), read from ``link`` at ``t`` (s of the clock);
         only tracked ones update the state. ``age_s``: how long before ``t`` the packet is taken to have
-        arrived (s; see :meth:`_sip_ages`)."""
+        arrived (s; see :func:`~aria_link.client.state.sip_ages`)."""
         if session != self._tracking_session:
             return
         kind = packet.type

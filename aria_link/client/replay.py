@@ -17,9 +17,9 @@ from ..link import CaptureRecord, iter_capture
 from ..profiles import RobotProfile, load_profile
 from ..protocol import (
     CONFIG_TYPE, ConfigRecord, EncoderRecord, IoRecord, MalformedPacket, MotorSip, PacketParser, ParserStats,
-    decode,
+    decode, decode_config,
 )
-from .state import RobotState, StateTracker
+from .state import RobotState, StateTracker, sip_ages
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +42,14 @@ def _add(total: ParserStats, s: ParserStats) -> None:
         setattr(total, name, getattr(total, name) + getattr(s, name))
 
 
+def _config_cycle(payload: bytes) -> float:
+    """A CONFIG packet's SIP period (s; 0 when it says none or does not decode)."""
+    try:
+        return decode_config(payload).sip_cycle_s
+    except MalformedPacket:
+        return 0.0
+
+
 def replay_records(records: Iterable[CaptureRecord], profile: RobotProfile | str | Path | None = None,
                    stats: ParserStats | None = None) -> Iterator[RobotState | ConfigRecord]:
     """Yield each RobotState (and each CONFIG record) the live client made from these records.
@@ -55,10 +63,15 @@ def replay_records(records: Iterable[CaptureRecord], profile: RobotProfile | str
     parser = PacketParser()
     tracking = False
     current: RobotProfile | None = forced
+    cycle_s = 0.0   # the last CONFIG's SIP period (s), handshake included, as the live client keeps it
     for rec in records:
         kind = rec.kind
         if kind == "rx":
-            for packet in parser.feed(rec.data, now=rec.t):
+            packets = parser.feed(rec.data, now=rec.t)
+            ages = sip_ages(packets, cycle_s or (current.sip_cycle_s if current is not None else 0.0))
+            for packet, age in zip(packets, ages):
+                if packet.type == CONFIG_TYPE:
+                    cycle_s = _config_cycle(packet.payload) or cycle_s
                 if not tracking or tracker is None:
                     continue
                 try:
@@ -66,7 +79,7 @@ def replay_records(records: Iterable[CaptureRecord], profile: RobotProfile | str
                 except MalformedPacket:
                     continue
                 if isinstance(record, MotorSip):
-                    yield tracker.update_sip(record, rec.t)
+                    yield tracker.update_sip(record, rec.t - age)
                 elif isinstance(record, IoRecord):
                     tracker.update_io(record)
                 elif isinstance(record, EncoderRecord):

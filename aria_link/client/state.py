@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..profiles import RobotProfile
-from ..protocol import EncoderRecord, IoRecord, MotorSip, OdometryTracker
+from ..protocol import SIP_MOVING, SIP_STOPPED, EncoderRecord, IoRecord, MotorSip, OdometryTracker, Packet
 
 log = logging.getLogger(__name__)
 
@@ -155,3 +155,17 @@ class StateTracker:
     def update_encoder(self, record: EncoderRecord) -> None:
         """Keep the latest encoder counts; they appear in the next state."""
         self._encoders = (record.left, record.right)
+
+
+def sip_ages(packets: list[Packet], cycle_s: float) -> list[float]:
+    """How long (s) before their read each of one chunk's packets is taken to have arrived: a chunk holding n
+    SIPs (a reader that ran late, a link that stalled and caught up) gives its last SIP the read's time and each
+    earlier one ``cycle_s`` (the robot's SIP period) more, so that each SIP's odometry keeps its own time
+    (stamped alike, every SIP but the first would be a sample no newer than the one before, and lost to an
+    estimator). The live client and the replay of its capture stamp alike through this."""
+    sips = [i for i, p in enumerate(packets) if p.type in (SIP_STOPPED, SIP_MOVING)]
+    ages = [0.0] * len(packets)
+    if len(sips) > 1:
+        for rank, i in enumerate(reversed(sips)):
+            ages[i] = rank * cycle_s
+    return ages
