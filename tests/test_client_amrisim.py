@@ -178,3 +178,17 @@ def test_sips_read_together_keep_a_cycle_apart_in_time(tmp_path):
     assert together  # the pairs were read together, and placed a cycle apart
     replayed = replay_capture(cap).states
     assert all(replayed[s.sip_count - 1] == s for s in heard)
+
+
+def test_sips_read_together_are_stamped_after_the_one_before():
+    """SIPs that came closer than a cycle after the last one (which was read late) are spread between it and
+    the read, never stamped before it: an estimator takes samples in time order only."""
+    from aria_link.client.state import sip_ages
+    from aria_link.protocol import Packet
+    sip, io = Packet(0x32, b""), Packet(0xF0, b"")
+    assert sip_ages([sip, io, sip], 0.1, 10.0, last_t=9.5) == pytest.approx([0.1, 0.0, 0.0])
+    ages = sip_ages([sip, sip, sip], 0.1, 10.0, last_t=9.85)      # a cycle apart would start at 9.8
+    stamps = [10.0 - a for a in ages]
+    assert stamps == pytest.approx([9.9, 9.95, 10.0]) and stamps[0] > 9.85
+    assert sip_ages([sip, sip], 0.1, 10.0, last_t=10.0) == [0.0, 0.0]   # no time to spread them in
+    assert sip_ages([sip], 0.1, 10.0, last_t=9.99) == [0.0]

@@ -37,12 +37,17 @@ class ReaderMixin(RobotCore):
                     # a chunk read is processed whole, even if the link was declared lost meanwhile:
                     # the capture has it before the untrack marker, so a replay takes it in too
                     packets = parser.feed(data, now=t)
-                    ages = sip_ages(packets, self.sip_cycle_s)
+                    ages = sip_ages(packets, self.sip_cycle_s, t, self._last_stamp())
                     for packet, age in zip(packets, ages):
                         self._on_packet(packet, t, session, link, age)
                     self._counters.add("bytes_handled", len(data))
         finally:
             self._end_session(session, parser)
+
+    def _last_stamp(self) -> float | None:
+        """The time stamp (s) of the last SIP this client took (None before the first)."""
+        tracker = self._tracker
+        return tracker.state.t if tracker is not None and tracker.state is not None else None
 
     @property
     def sip_cycle_s(self) -> float:

@@ -68,7 +68,8 @@ def replay_records(records: Iterable[CaptureRecord], profile: RobotProfile | str
         kind = rec.kind
         if kind == "rx":
             packets = parser.feed(rec.data, now=rec.t)
-            ages = sip_ages(packets, cycle_s or (current.sip_cycle_s if current is not None else 0.0))
+            last_t = tracker.state.t if tracker is not None and tracker.state is not None else None
+            ages = sip_ages(packets, cycle_s or (current.sip_cycle_s if current is not None else 0.0), rec.t, last_t)
             for packet, age in zip(packets, ages):
                 if packet.type == CONFIG_TYPE:
                     cycle_s = _config_cycle(packet.payload) or cycle_s

@@ -157,15 +157,25 @@ class StateTracker:
         self._encoders = (record.left, record.right)
 
 
-def sip_ages(packets: list[Packet], cycle_s: float) -> list[float]:
-    """How long (s) before their read each of one chunk's packets is taken to have arrived: a chunk holding n
-    SIPs (a reader that ran late, a link that stalled and caught up) gives its last SIP the read's time and each
-    earlier one ``cycle_s`` (the robot's SIP period) more, so that each SIP's odometry keeps its own time
-    (stamped alike, every SIP but the first would be a sample no newer than the one before, and lost to an
-    estimator). The live client and the replay of its capture stamp alike through this."""
+def sip_ages(packets: list[Packet], cycle_s: float, t_read: float, last_t: float | None = None) -> list[float]:
+    """How long (s) before their read at ``t_read`` each of one chunk's packets is taken to have arrived: a chunk
+    holding n SIPs (a reader that ran late, a link that stalled and caught up) gives its last SIP the read's
+    time and each earlier one ``cycle_s`` (the robot's SIP period) more, so that each SIP's odometry keeps its
+    own time (stamped alike, every SIP but the first would be a sample no newer than the one before, and lost
+    to an estimator). The stamps stay after ``last_t``, the previous SIP's: SIPs that came closer together
+    than a cycle (the one before read late) are spread evenly between it and the read. The live client and
+    the replay of its capture stamp alike through this."""
     sips = [i for i, p in enumerate(packets) if p.type in (SIP_STOPPED, SIP_MOVING)]
     ages = [0.0] * len(packets)
-    if len(sips) > 1:
-        for rank, i in enumerate(reversed(sips)):
-            ages[i] = rank * cycle_s
+    n = len(sips)
+    if n < 2:
+        return ages
+    back = [(n - 1 - k) * cycle_s for k in range(n)]
+    if last_t is not None and t_read - back[0] <= last_t:
+        span = t_read - last_t
+        if span <= 0:
+            return ages
+        back = [span * (n - 1 - k) / n for k in range(n)]
+    for i, age in zip(sips, back):
+        ages[i] = age
     return ages
